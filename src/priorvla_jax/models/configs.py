@@ -1,0 +1,43 @@
+"""Named model configurations (the registry the summary command and tests draw from)."""
+
+from __future__ import annotations
+
+import difflib
+
+from priorvla_jax.models.pi05 import Pi05Config
+
+MODEL_CONFIGS: dict[str, Pi05Config] = {
+    # openpi's default pi0.5: Gemma-2B VLM, Gemma-300M action expert, SigLIP So400m/14, 3 cameras at 224.
+    "pi05": Pi05Config(),
+    # openpi's LoRA variant (rank 16 on the VLM, 32 on the action expert).
+    "pi05_lora": Pi05Config(paligemma_variant="gemma_2b_lora", action_expert_variant="gemma_300m_lora"),
+    # The shape of the openpi tiny fixture: gemma "dummy" x2, SigLIP mu/14, vocab 1024, H 10, 48 tokens.
+    "pi05_dummy": Pi05Config(
+        paligemma_variant="dummy",
+        action_expert_variant="dummy",
+        siglip_variant="mu/14",
+        vocab_size=1024,
+        dtype="float32",
+        action_horizon=10,
+        max_token_len=48,
+    ),
+    # Ours for CPU work: 2-layer experts, 56x56 images (16 tokens per camera), 32 prompt tokens.
+    "pi05_tiny": Pi05Config(
+        paligemma_variant="tiny",
+        action_expert_variant="tiny_expert",
+        siglip_variant="mu/14",
+        vocab_size=512,
+        dtype="float32",
+        action_horizon=10,
+        max_token_len=32,
+        image_resolution=(56, 56),
+        remat="none",
+    ),
+}
+
+
+def get_model_config(name: str) -> Pi05Config:
+    if name not in MODEL_CONFIGS:
+        close = difflib.get_close_matches(name, MODEL_CONFIGS, n=3, cutoff=0.3)
+        raise KeyError(f"unknown model config {name!r}; closest: {close or sorted(MODEL_CONFIGS)}")
+    return MODEL_CONFIGS[name]

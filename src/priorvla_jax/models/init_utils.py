@@ -1,0 +1,35 @@
+"""Non-degenerate parameters for tests and tiny experiments.
+
+openpi initialises several parameters to constants (adaRMS modulation kernels and the SigLIP head to zero,
+norm scales to 0 or 1, biases to 0), so a fresh model has zero gates and identical image tokens: gradient
+and mask tests on it could pass vacuously. `nondegenerate` redraws every constant leaf the way the openpi
+fixture was made (DESIGN.md §1): kernels N(0, 1/fan_in), biases N(0, 0.05^2), scales c + N(0, 0.1^2).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from priorvla_jax.models import checkpoint
+
+
+def nondegenerate(params, rng):
+    flat = checkpoint.flatten(params)
+    keys = jax.random.split(rng, len(flat))
+    out = {}
+    for key, (path, x) in zip(keys, sorted(flat.items()), strict=True):
+        x = jnp.asarray(x)
+        if x.size > 1 and not bool(jnp.all(x == x.reshape(-1)[0])):
+            out[path] = x
+            continue
+        name = path.split("/")[-1]
+        noise = jax.random.normal(key, x.shape, jnp.float32)
+        if name == "kernel" and x.ndim >= 2:
+            new = noise / jnp.sqrt(x.shape[-2])
+        elif name == "bias":
+            new = 0.05 * noise
+        else:  # scales (LayerNorm 1, Gemma RMSNorm 0) and anything else constant
+            new = x.astype(jnp.float32) + 0.1 * noise
+        out[path] = new.astype(x.dtype)
+    return checkpoint.unflatten(out)

@@ -1,0 +1,130 @@
+"""LoRA-capable einsums, with openpi's parameter names.
+
+A LoRA weight of shape `[..., d_in, d_out]` gets `lora_a [..., d_in, rank]` and `lora_b [..., rank, d_out]`
+(the last two axes of the base weight, as openpi's `LoRAConfig.axes = (-2, -1)`); the update is
+`scale * (x @ a) @ b` with `scale = alpha / rank` (or `alpha / sqrt(rank)` with rank-stabilised LoRA).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+# The einsum label reserved for the LoRA rank; must not occur in any model equation.
+_RANK_LABEL = "L"
+
+
+@dataclasses.dataclass(frozen=True)
+class LoRAConfig:
+    rank: int
+    alpha: float = 1.0
+    init_stddev: float = 0.01
+    rslora: bool = False
+
+    @property
+    def scaling(self) -> float:
+        return self.alpha / math.sqrt(self.rank) if self.rslora else self.alpha / self.rank
+
+    @property
+    def init_fn(self) -> nn.initializers.Initializer:
+        return nn.initializers.normal(stddev=self.init_stddev)
+
+
+def lora_equations(eqn: str) -> tuple[str, str]:
+    """Splits `x,w->y` into `x,a->t` and `t,b->y`, where `a` is `w` with its output label (last) replaced
+    by the rank label and `b` is `w` with its input label (second to last) replaced by it.
+
+    E.g. `BTD,NDH->BTNH` gives `BTD,NDL->BTNL` and `BTNL,NLH->BTNH`. As in openpi, labels of `w` other than
+    the last two stay in both factors (so `BTNH,NHD->BTD` gives `BTNH,NHL->BTL` and `BTL,NLD->BTD`).
+    """
+    m = re.fullmatch(r"([A-Za-z.]+),([A-Za-z]+)->([A-Za-z.]+)", eqn)
+    if m is None:
+        raise ValueError(f"unsupported einsum equation for LoRA: {eqn!r}")
+    x, w, y = m.groups()
+    if _RANK_LABEL in eqn:
+        raise ValueError(f"einsum equation {eqn!r} already uses the LoRA rank label {_RANK_LABEL!r}")
+    w_out = w[-1]
+    a = w[:-1] + _RANK_LABEL
+    t = y.replace(w_out, _RANK_LABEL)
+    b = w[:-2] + _RANK_LABEL + w_out
+    return f"{x},{a}->{t}", f"{t},{b}->{y}"
+
+
+class Einsum(nn.Module):
+    """`einsum(eqn, x, w)` with an optional LoRA update; computes in the dtype of `x`.
+
+    Parameters: `w` of `shape`; with LoRA also `lora_a`, `lora_b`.
+    """
+
+    shape: tuple[int, ...]
+    init_fn: nn.initializers.Initializer = nn.initializers.zeros
+    lora: LoRAConfig | None = None
+
+    @nn.compact
+    def __call__(self, eqn: str, x):
+        dtype = x.dtype
+        w = self.param("w", self.init_fn, self.shape)
+        y = jnp.einsum(eqn, x, w.astype(dtype))
+        if self.lora is not None:
+            shape_a = (*self.shape[:-1], self.lora.rank)
+            shape_b = (*self.shape[:-2], self.lora.rank, self.shape[-1])
+            a = self.param("lora_a", self.lora.init_fn, shape_a)
+            b = self.param("lora_b", self.lora.init_fn, shape_b)
+            eqn_a, eqn_b = lora_equations(eqn)
+            delta = jnp.einsum(eqn_b, jnp.einsum(eqn_a, x, a.astype(dtype)), b.astype(dtype))
+            y = y + delta * self.lora.scaling
+        return y
+
+
+class FeedForward(nn.Module):
+    """GeGLU feed-forward: `linear(gelu_tanh(x @ gating[0]) * (x @ gating[1]))`.
+
+    Parameters: `gating_einsum [2, D, F]`, `linear [F, D]`; with LoRA `gating_einsum_lora_{a,b}`,
+    `linear_lora_{a,b}` (openpi's names).
+    """
+
+    features: int
+    hidden_dim: int
+    lora: LoRAConfig | None = None
+
+    @nn.compact
+    def __call__(self, x):
+        """x: [B, T, D] -> [B, T, D], computed in x.dtype."""
+        dtype = x.dtype
+        gating = self.param(
+            "gating_einsum",
+            nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch_axis=(0,)),
+            (2, self.features, self.hidden_dim),
+        )
+        linear = self.param(
+            "linear", nn.initializers.lecun_normal(in_axis=-2, out_axis=-1), (self.hidden_dim, self.features)
+        )
+        gating_lora = linear_lora = None
+        if self.lora is not None:
+            r, init = self.lora.rank, self.lora.init_fn
+            gating_lora = (
+                self.param("gating_einsum_lora_a", init, (2, self.features, r)),
+                self.param("gating_einsum_lora_b", init, (2, r, self.hidden_dim)),
+            )
+            linear_lora = (
+                self.param("linear_lora_a", init, (self.hidden_dim, r)),
+                self.param("linear_lora_b", init, (r, self.features)),
+            )
+
+        gate = self._dot(x, gating[0], None if gating_lora is None else (gating_lora[0][0], gating_lora[1][0]))
+        up = self._dot(x, gating[1], None if gating_lora is None else (gating_lora[0][1], gating_lora[1][1]))
+        hidden = nn.gelu(gate, approximate=True) * up
+        return self._dot(hidden, linear, linear_lora)
+
+    def _dot(self, x, w, lora_ab):
+        dtype = x.dtype
+        y = jnp.einsum("btd,df->btf", x, w.astype(dtype))
+        if lora_ab is not None:
+            a, b = lora_ab
+            delta = jnp.einsum("btr,rf->btf", jnp.einsum("btd,dr->btr", x, a.astype(dtype)), b.astype(dtype))
+            y = y + delta * self.lora.scaling
+        return y

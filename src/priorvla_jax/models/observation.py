@@ -1,0 +1,78 @@
+"""What the model reads: images per camera, their validity masks and the tokenised prompt."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import flax.struct
+import jax
+import numpy as np
+
+
+@flax.struct.dataclass
+class Observation:
+    """A batch of model inputs (a pytree).
+
+    images:                {camera: [B, H, W, 3] float32 in [-1, 1]}
+    image_masks:           {camera: [B] bool} (False = camera missing: its tokens are neither attended nor
+                           counted in positions)
+    tokenized_prompt:      [B, L] int32
+    tokenized_prompt_mask: [B, L] bool
+    state:                 [B, S] float32 or None; pi0.5 reads the state only through the prompt text
+    """
+
+    images: dict[str, jax.Array]
+    image_masks: dict[str, jax.Array]
+    tokenized_prompt: jax.Array
+    tokenized_prompt_mask: jax.Array
+    state: jax.Array | None = None
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> Observation:
+        """From `{"image": {...}, "image_mask": {...}, "tokenized_prompt": ..., "tokenized_prompt_mask": ...,
+        "state": ...}` (openpi's key names)."""
+        for key in ("image", "image_mask", "tokenized_prompt", "tokenized_prompt_mask"):
+            if key not in data:
+                raise KeyError(f"observation is missing {key!r}; got keys {sorted(data)}")
+        return cls(
+            images=dict(data["image"]),
+            image_masks=dict(data["image_mask"]),
+            tokenized_prompt=data["tokenized_prompt"],
+            tokenized_prompt_mask=data["tokenized_prompt_mask"],
+            state=data.get("state"),
+        )
+
+
+def check_observation(
+    obs: Observation, camera_keys: Sequence[str], image_resolution: tuple[int, int], max_token_len: int
+) -> int:
+    """Validates shapes and dtypes against the model config; returns the batch size. Raises ValueError naming
+    the offending key."""
+    b = None
+    for key in camera_keys:
+        if key not in obs.images:
+            raise ValueError(f"observation has no image {key!r}; cameras given: {sorted(obs.images)}")
+        if key not in obs.image_masks:
+            raise ValueError(f"observation has no image_mask {key!r}; masks given: {sorted(obs.image_masks)}")
+        img, m = obs.images[key], obs.image_masks[key]
+        b = img.shape[0] if b is None else b
+        expected = (b, *image_resolution, 3)
+        if tuple(img.shape) != expected:
+            raise ValueError(f"image {key!r} has shape {tuple(img.shape)}; expected {expected} (B, H, W, 3)")
+        if not np.issubdtype(img.dtype, np.floating):
+            raise ValueError(f"image {key!r} has dtype {img.dtype}; expected float in [-1, 1]")
+        if tuple(m.shape) != (b,) or m.dtype != bool:
+            raise ValueError(f"image_mask {key!r} has shape {tuple(m.shape)} dtype {m.dtype}; expected ({b},) bool")
+    extra = sorted(set(obs.images) - set(camera_keys))
+    if extra:
+        raise ValueError(f"observation has images {extra} that the model does not know; cameras: {list(camera_keys)}")
+    for name, arr, dtype_ok in (
+        ("tokenized_prompt", obs.tokenized_prompt, lambda d: np.issubdtype(d, np.integer)),
+        ("tokenized_prompt_mask", obs.tokenized_prompt_mask, lambda d: d == bool),
+    ):
+        if tuple(arr.shape) != (b, max_token_len) or not dtype_ok(arr.dtype):
+            raise ValueError(
+                f"{name} has shape {tuple(arr.shape)} dtype {arr.dtype}; expected ({b}, {max_token_len})"
+                f" {'int' if name == 'tokenized_prompt' else 'bool'}"
+            )
+    return b

@@ -1,0 +1,300 @@
+"""pi0.5: PaliGemma (SigLIP + Gemma) with a time-conditioned action expert, trained by flow matching.
+
+Sequence: OBS = [256 SigLIP tokens per camera, in `camera_keys` order] + [`max_token_len` prompt tokens],
+read by expert 0 (the VLM); ACT = H action tokens `action_in_proj(x_t)`, read by expert 1 (the action
+expert, adaRMSNorm-conditioned on `time_mlp(posemb_sincos(t))`). Velocity `v = action_out_proj(ACT out)`.
+
+Flow matching as openpi: t = 1 is noise, t = 0 is data, `x_t = t * noise + (1 - t) * actions`, target
+`u = noise - actions`; sampling is Euler from t = 1 with a float carry `t <- t + dt`, `dt = -1 / num_steps`,
+while `t >= -dt / 2`; the prefix runs once into a KV cache.
+
+The model is a plain object holding its config and linen modules; parameters are a plain pytree with
+openpi's layout (`PaliGemma/img`, `PaliGemma/llm`, `action_in_proj`, `time_mlp_in`, `time_mlp_out`,
+`action_out_proj`), so an openpi checkpoint loads without renaming.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from priorvla_jax.models import gemma
+from priorvla_jax.models import siglip
+from priorvla_jax.models import token_groups as tg
+from priorvla_jax.models.observation import Observation, check_observation
+
+DEFAULT_CAMERAS = ("base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb")
+
+
+@dataclasses.dataclass(frozen=True)
+class Pi05Config:
+    paligemma_variant: str = "gemma_2b"
+    action_expert_variant: str = "gemma_300m"
+    siglip_variant: str = "So400m/14"
+    vocab_size: int = gemma.PALIGEMMA_VOCAB_SIZE
+    dtype: str = "bfloat16"  # activation dtype; parameters keep their own dtype
+    action_dim: int = 32
+    action_horizon: int = 50
+    max_token_len: int = 200
+    camera_keys: tuple[str, ...] = DEFAULT_CAMERAS
+    image_resolution: tuple[int, int] = (224, 224)
+    remat: str = "nothing_saveable"  # "none" | jax.checkpoint_policies name
+
+    @property
+    def vlm(self) -> gemma.Config:
+        return gemma.get_config(self.paligemma_variant)
+
+    @property
+    def action_expert(self) -> gemma.Config:
+        return gemma.get_config(self.action_expert_variant)
+
+    @property
+    def siglip(self) -> siglip.Config:
+        return siglip.get_config(self.siglip_variant)
+
+    @property
+    def tokens_per_image(self) -> int:
+        p = self.siglip.patch_size
+        h, w = self.image_resolution
+        if h % p or w % p:
+            raise ValueError(f"image_resolution {self.image_resolution} is not a multiple of the patch size {p}")
+        return (h // p) * (w // p)
+
+    @property
+    def prefix_len(self) -> int:
+        return len(self.camera_keys) * self.tokens_per_image + self.max_token_len
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Small pieces shared by pi0.5 and PriorVLA.
+
+
+def posemb_sincos(t, dim: int, min_period: float = 4e-3, max_period: float = 4.0):
+    """t: [B] -> [B, dim] = [sin, cos] of t * 2 pi / period, periods log-spaced in [min, max]."""
+    if dim % 2:
+        raise ValueError(f"sin-cos embedding needs an even width, got {dim}")
+    fraction = jnp.linspace(0.0, 1.0, dim // 2)
+    period = min_period * (max_period / min_period) ** fraction
+    angle = jnp.einsum("b,f->bf", t, 1.0 / period * 2 * jnp.pi, precision=jax.lax.Precision.HIGHEST)
+    return jnp.concatenate([jnp.sin(angle), jnp.cos(angle)], axis=-1)
+
+
+def linear(p, x):
+    """`x @ kernel + bias` in the promoted dtype of (x, kernel, bias), as openpi's nnx.Linear."""
+    dtype = jnp.result_type(x.dtype, p["kernel"].dtype, p["bias"].dtype)
+    return jnp.dot(x.astype(dtype), p["kernel"].astype(dtype)) + p["bias"].astype(dtype)
+
+
+def init_linear(rng, d_in: int, d_out: int):
+    """nnx.Linear's initialisers: LeCun-normal kernel [d_in, d_out], zero bias [d_out]."""
+    return {
+        "kernel": nn.initializers.lecun_normal()(rng, (d_in, d_out), jnp.float32),
+        "bias": jnp.zeros((d_out,), jnp.float32),
+    }
+
+
+def init_action_projections(rng, action_dim: int, width: int, suffix: str = "") -> dict:
+    """`action_in_proj`, `time_mlp_in`, `time_mlp_out`, `action_out_proj` (names + suffix)."""
+    r = jax.random.split(rng, 4)
+    return {
+        "action_in_proj" + suffix: init_linear(r[0], action_dim, width),
+        "time_mlp_in" + suffix: init_linear(r[1], width, width),
+        "time_mlp_out" + suffix: init_linear(r[2], width, width),
+        "action_out_proj" + suffix: init_linear(r[3], width, action_dim),
+    }
+
+
+def embed_actions(params, x_t, time, suffix: str = ""):
+    """x_t: [B, H, A], time: [B] -> (action tokens [B, H, D], adaRMS conditioning [B, D])."""
+    tokens = linear(params["action_in_proj" + suffix], x_t)
+    width = params["time_mlp_in" + suffix]["kernel"].shape[0]
+    cond = posemb_sincos(time, width)
+    cond = nn.swish(linear(params["time_mlp_in" + suffix], cond))
+    cond = nn.swish(linear(params["time_mlp_out" + suffix], cond))
+    return tokens, cond
+
+
+def flow_matching_draws(rng, actions):
+    """openpi's draws: (noise [B, H, A], time [B] ~ Beta(1.5, 1) * 0.999 + 0.001)."""
+    _, noise_rng, time_rng = jax.random.split(rng, 3)  # the first key is openpi's (unused) preprocess key
+    noise = jax.random.normal(noise_rng, actions.shape, jnp.float32)
+    time = jax.random.beta(time_rng, 1.5, 1.0, actions.shape[:1], jnp.float32) * 0.999 + 0.001
+    return noise, time
+
+
+def interpolate(noise, actions, time):
+    """(x_t, u_t) for time [B]: x_t = t * noise + (1 - t) * actions, u_t = noise - actions."""
+    t = time[:, None, None]
+    return t * noise + (1 - t) * actions, noise - actions
+
+
+def masked_mean_loss(per_step, action_is_pad=None):
+    """per_step: [B, H] -> scalar: mean over all steps, or over valid steps (sum / count) with pad flags."""
+    if action_is_pad is None:
+        return jnp.mean(per_step)
+    valid = ~action_is_pad
+    return jnp.sum(jnp.where(valid, per_step, 0.0)) / jnp.maximum(jnp.sum(valid), 1)
+
+
+def euler_sample(velocity_fn, noise, num_steps: int):
+    """Integrates dx/dt = v from t = 1 to 0 with openpi's float carry; velocity_fn(x_t, t scalar) -> v."""
+    dt = -1.0 / num_steps
+
+    def step(carry):
+        x_t, t = carry
+        return x_t + dt * velocity_fn(x_t, t), t + dt
+
+    x_0, _ = jax.lax.while_loop(lambda c: c[1] >= -dt / 2, step, (noise, jnp.asarray(1.0, jnp.float32)))
+    return x_0
+
+
+def cast_floating(params, dtype):
+    """Casts every floating leaf to dtype (None: unchanged)."""
+    if dtype is None:
+        return params
+    return jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, params)
+
+
+class Pi05:
+    """pi0.5 (openpi's `Pi0Config(pi05=True)`), functional: every method takes the parameter tree."""
+
+    groups = tg.PI05_GROUPS
+
+    def __init__(self, config: Pi05Config):
+        self.config = config
+        c = config
+        if c.vlm.num_heads != c.action_expert.num_heads or c.vlm.head_dim != c.action_expert.head_dim:
+            raise ValueError("VLM and action expert must share num_heads and head_dim (joint attention)")
+        self.llm = gemma.Module(
+            configs=(c.vlm, c.action_expert),
+            adarms=(False, True),
+            vocab_size=c.vocab_size,
+            embed_dtype=c.dtype,
+            remat=c.remat,
+        )
+        self.img = siglip.Module(c.siglip, num_classes=c.vlm.width, dtype_mm=c.dtype, remat=c.remat)
+
+    # -- parameters --------------------------------------------------------------------------------------
+
+    def init(self, rng) -> dict:
+        """A fresh parameter tree (float32) with openpi's initialisers."""
+        c = self.config
+        img_rng, llm_rng, proj_rng = jax.random.split(rng, 3)
+        img = self.img.init(img_rng, jnp.zeros((1, *c.image_resolution, 3), jnp.float32))["params"]
+        llm = init_llm(self.llm, llm_rng, [True, True])
+        return {"PaliGemma": {"img": img, "llm": llm}, **init_action_projections(proj_rng, c.action_dim, c.action_expert.width)}
+
+    def param_shapes(self) -> dict:
+        """The parameter tree as jax.ShapeDtypeStruct leaves, without allocating."""
+        return jax.eval_shape(self.init, jax.random.key(0))
+
+    # -- forward pieces ----------------------------------------------------------------------------------
+
+    def embed_prefix(self, params, obs: Observation):
+        """-> (OBS tokens [B, P, D_vlm] in dtype, valid [B, P] bool)."""
+        return embed_observation(self.img, self.llm, params, obs, self.config)
+
+    def forward(self, params, obs: Observation, x_t, time) -> dict:
+        """One joint pass. x_t: [B, H, A], time: [B] -> {"v_t" [B, H, A], "prefix_out" [B, P, D_vlm],
+        "suffix_out" [B, H, D_ae]}."""
+        check_observation(obs, self.config.camera_keys, self.config.image_resolution, self.config.max_token_len)
+        prefix, obs_valid = self.embed_prefix(params, obs)
+        act, cond = embed_actions(params, x_t, time)
+        layout = tg.make_layout(self.groups, {tg.OBS: prefix.shape[1], "ACT": act.shape[1]})
+        (prefix_out, suffix_out), _ = self.llm.apply(
+            {"params": params["PaliGemma"]["llm"]},
+            [prefix, act],
+            tg.positions(layout, obs_valid),
+            tg.attention_mask(layout, obs_valid),
+            [None, cond],
+        )
+        v_t = linear(params["action_out_proj"], suffix_out)
+        return {"v_t": v_t, "prefix_out": prefix_out, "suffix_out": suffix_out}
+
+    def compute_loss(self, params, rng, obs: Observation, actions, *, noise=None, time=None):
+        """Per-step flow-matching loss [B, H] = mean over action dims of (v - u)^2 (openpi's)."""
+        if noise is None or time is None:
+            drawn_noise, drawn_time = flow_matching_draws(rng, actions)
+            noise = drawn_noise if noise is None else noise
+            time = drawn_time if time is None else time
+        x_t, u_t = interpolate(noise, actions, time)
+        v_t = self.forward(params, obs, x_t, time)["v_t"]
+        return jnp.mean(jnp.square(v_t - u_t), axis=-1)
+
+    def sample_actions(self, params, rng, obs: Observation, *, num_steps: int = 10, noise=None):
+        """Euler sampling with a KV-cached prefix -> actions [B, H, A] float32. Jit with num_steps static."""
+        c = self.config
+        b = check_observation(obs, c.camera_keys, c.image_resolution, c.max_token_len)
+        if noise is None:
+            noise = jax.random.normal(rng, (b, c.action_horizon, c.action_dim), jnp.float32)
+        llm_params = {"params": params["PaliGemma"]["llm"]}
+        prefix, obs_valid = self.embed_prefix(params, obs)
+        layout = tg.make_layout(self.groups, {tg.OBS: prefix.shape[1], "ACT": c.action_horizon})
+        pos, mask = tg.positions(layout, obs_valid), tg.attention_mask(layout, obs_valid)
+        pre, step = layout.stage_span("prefix"), layout.stage_span("step")
+        _, kv_cache = self.llm.apply(llm_params, [prefix, None], pos[:, pre], mask[:, pre, pre])
+
+        def velocity(x_t, t):
+            act, cond = embed_actions(params, x_t, jnp.broadcast_to(t, (b,)))
+            (_, out), _ = self.llm.apply(
+                llm_params, [None, act], pos[:, step], mask[:, step, :], [None, cond], kv_cache=kv_cache
+            )
+            return linear(params["action_out_proj"], out)
+
+        return euler_sample(velocity, noise, num_steps)
+
+    def sample_actions_uncached(self, params, rng, obs: Observation, *, num_steps: int = 10, noise=None):
+        """Reference sampler that recomputes the whole sequence every step (for tests; slow)."""
+        c = self.config
+        b = check_observation(obs, c.camera_keys, c.image_resolution, c.max_token_len)
+        if noise is None:
+            noise = jax.random.normal(rng, (b, c.action_horizon, c.action_dim), jnp.float32)
+        return euler_sample(
+            lambda x_t, t: self.forward(params, obs, x_t, jnp.broadcast_to(t, (b,)))["v_t"], noise, num_steps
+        )
+
+
+def init_llm(llm: gemma.Module, rng, run_expert) -> dict:
+    """Creates all LLM parameters by one call with a token of every expert present in `llm.configs`."""
+    embedded, cond = [], []
+    for c, ada, run in zip(llm.configs, llm.adarms, run_expert, strict=True):
+        present = c is not None and run
+        embedded.append(jnp.zeros((1, 1, c.width), jnp.float32) if present else None)
+        cond.append(jnp.zeros((1, c.width), jnp.float32) if present and ada else None)
+    t = sum(1 for e in embedded if e is not None)
+    return llm.init(
+        rng,
+        jnp.zeros((1, 1), jnp.int32),
+        embedded,
+        jnp.zeros((1, t), jnp.int32),
+        jnp.ones((1, t, t), bool),
+        cond,
+        method=gemma.Module.init_all,
+    )["params"]
+
+
+def embed_observation(img: siglip.Module, llm: gemma.Module, params, obs: Observation, config: Pi05Config):
+    """SigLIP tokens of every camera (in `camera_keys` order), then prompt embeddings.
+
+    -> (tokens [B, P, D_vlm] in the activation dtype, valid [B, P] bool). All cameras go through SigLIP in
+    one batch; a masked camera is still encoded (as openpi does) but its tokens are invalid.
+    """
+    keys = config.camera_keys
+    b = obs.tokenized_prompt.shape[0]
+    images = jnp.concatenate([obs.images[k] for k in keys], axis=0)  # [n_cam * B, H, W, 3]
+    image_tokens = img.apply({"params": params["PaliGemma"]["img"]}, images)  # [n_cam * B, N, D]
+    n = image_tokens.shape[1]
+    image_tokens = image_tokens.reshape(len(keys), b, n, -1).transpose(1, 0, 2, 3).reshape(b, len(keys) * n, -1)
+    image_valid = jnp.repeat(jnp.stack([obs.image_masks[k] for k in keys], axis=1), n, axis=1)  # [B, n_cam*N]
+    text = llm.apply({"params": params["PaliGemma"]["llm"]}, obs.tokenized_prompt, method=gemma.Module.embed)
+    tokens = jnp.concatenate([image_tokens.astype(text.dtype), text], axis=1)
+    valid = jnp.concatenate([image_valid, obs.tokenized_prompt_mask.astype(bool)], axis=1)
+    return tokens, valid
+
+
+def count_params(tree) -> int:
+    return int(sum(math.prod(x.shape) for x in jax.tree.leaves(tree)))

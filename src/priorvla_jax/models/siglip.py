@@ -1,0 +1,125 @@
+"""SigLIP vision transformer (big_vision's ViT as openpi uses it: no pooling, a head to the VLM width).
+
+Parameters (plain pytree, openpi's names): `embedding/{kernel [p, p, 3, W], bias}` (patch conv),
+`pos_embedding [1, N, W]` (learned, row-major patch grid), `Transformer/encoderblock/...` (scanned, leading
+depth axis: `LayerNorm_0`, `MultiHeadDotProductAttention_0/{query,key,value,out}`, `LayerNorm_1`,
+`MlpBlock_0/{Dense_0,Dense_1}`), `Transformer/encoder_norm`, `head/{kernel [W, D], bias [D]}`.
+
+dtype behaviour (openpi): the patch embedding and position embedding are float32; the encoder and head
+compute in `dtype_mm`. MLPs use tanh-GELU; LayerNorm eps 1e-6.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    width: int
+    depth: int
+    mlp_dim: int
+    num_heads: int
+    patch_size: int
+
+
+# big_vision's ViT sizes; the variant string is "<size>/<patch>", e.g. "So400m/14".
+_SIZES = {
+    "mu": (32, 1, 128, 2),
+    "Ti": (192, 12, 768, 3),
+    "S": (384, 12, 1536, 6),
+    "M": (512, 12, 2048, 8),
+    "B": (768, 12, 3072, 12),
+    "L": (1024, 24, 4096, 16),
+    "So400m": (1152, 27, 4304, 16),
+    "H": (1280, 32, 5120, 16),
+    "g": (1408, 40, 6144, 16),
+}
+
+
+def get_config(variant: str) -> Config:
+    size, _, patch = variant.partition("/")
+    if size not in _SIZES or not patch.isdigit():
+        raise ValueError(f"unknown SigLIP variant {variant!r}; expected '<size>/<patch>' with size in {sorted(_SIZES)}")
+    width, depth, mlp_dim, num_heads = _SIZES[size]
+    return Config(width=width, depth=depth, mlp_dim=mlp_dim, num_heads=num_heads, patch_size=int(patch))
+
+
+class MlpBlock(nn.Module):
+    mlp_dim: int
+    dtype_mm: str
+
+    @nn.compact
+    def __call__(self, x):
+        inits = dict(kernel_init=nn.initializers.xavier_uniform(), bias_init=nn.initializers.normal(stddev=1e-6))
+        d = x.shape[-1]
+        x = nn.Dense(self.mlp_dim, dtype=self.dtype_mm, **inits)(x)
+        x = nn.gelu(x, approximate=True)
+        return nn.Dense(d, dtype=self.dtype_mm, **inits)(x)
+
+
+class Encoder1DBlock(nn.Module):
+    mlp_dim: int
+    num_heads: int
+    dtype_mm: str
+
+    @nn.compact
+    def __call__(self, x, _):
+        y = nn.LayerNorm(epsilon=1e-6, dtype=self.dtype_mm)(x)
+        y = nn.MultiHeadDotProductAttention(
+            num_heads=self.num_heads, kernel_init=nn.initializers.xavier_uniform(), dtype=self.dtype_mm
+        )(y, y)
+        x = x + y
+        y = nn.LayerNorm(epsilon=1e-6, dtype=self.dtype_mm)(x)
+        x = x + MlpBlock(self.mlp_dim, self.dtype_mm)(y)
+        return x, None
+
+
+class Module(nn.Module):
+    """images [B, H, W, 3] float in [-1, 1] -> tokens [B, (H/p)*(W/p), num_classes] in dtype_mm."""
+
+    config: Config
+    num_classes: int
+    dtype_mm: str = "float32"
+    remat: Literal["none", "nothing_saveable", "dots_saveable"] = "nothing_saveable"
+
+    @nn.compact
+    def __call__(self, image):
+        c = self.config
+        p = c.patch_size
+        if image.ndim != 4 or image.shape[-1] != 3 or image.shape[1] % p or image.shape[2] % p:
+            raise ValueError(f"SigLIP expects images [B, H, W, 3] with H, W multiples of {p}; got {image.shape}")
+        image = jnp.asarray(image, jnp.float32)
+        x = nn.Conv(c.width, (p, p), strides=(p, p), padding="VALID", name="embedding", dtype=jnp.float32)(image)
+        b, h, w, _ = x.shape
+        x = x.reshape(b, h * w, c.width)
+        posemb = self.param(
+            "pos_embedding", nn.initializers.normal(stddev=1 / np.sqrt(c.width)), (1, h * w, c.width), jnp.float32
+        )
+        x = (x + posemb).astype(self.dtype_mm)
+        x = _Encoder(c, self.dtype_mm, self.remat, name="Transformer")(x)
+        # openpi zero-initialises the head, so fresh image tokens are all equal (its bias).
+        return nn.Dense(self.num_classes, dtype=self.dtype_mm, kernel_init=nn.initializers.zeros, name="head")(x)
+
+
+class _Encoder(nn.Module):
+    config: Config
+    dtype_mm: str
+    remat: str
+
+    @nn.compact
+    def __call__(self, x):
+        c = self.config
+        block = Encoder1DBlock
+        if self.remat != "none":
+            block = nn.remat(block, prevent_cse=False, policy=getattr(jax.checkpoint_policies, self.remat))
+        x, _ = nn.scan(
+            block, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=nn.broadcast, length=c.depth
+        )(mlp_dim=c.mlp_dim, num_heads=c.num_heads, dtype_mm=self.dtype_mm, name="encoderblock")(x, None)
+        return nn.LayerNorm(epsilon=1e-6, name="encoder_norm", dtype=self.dtype_mm)(x)
