@@ -137,25 +137,35 @@ def test_expert_inputs_are_validated():
     x0 = jnp.zeros((1, 2, 32))
     x1 = jnp.zeros((1, 3, 16))
     cond = jnp.zeros((1, 16))
-    params = mod.init(
-        jax.random.key(0), jnp.zeros((1, 1), jnp.int32), [x0, x1], jnp.zeros((1, 5), jnp.int32),
-        jnp.ones((1, 5, 5), bool), [None, cond], method=gemma.Module.init_all,
+    params = jax.eval_shape(
+        lambda: mod.init(
+            jax.random.key(0), jnp.zeros((1, 1), jnp.int32), [x0, x1], jnp.zeros((1, 5), jnp.int32),
+            jnp.ones((1, 5, 5), bool), [None, cond], method=gemma.Module.init_all,
+        )
     )
+    pos = jnp.zeros((1, 5), jnp.int32)
+
+    def apply(xs, mask, conds):
+        return jax.eval_shape(lambda p: mod.apply(p, xs, pos, mask, conds), params)
+
+    apply([x0, x1], jnp.ones((1, 5, 5), bool), [None, cond])  # the valid call goes through
     with pytest.raises(ValueError, match="expert 1 needs an adaRMS"):
-        mod.apply(params, [x0, x1], jnp.zeros((1, 5), jnp.int32), jnp.ones((1, 5, 5), bool), [None, None])
+        apply([x0, x1], jnp.ones((1, 5, 5), bool), [None, None])
     with pytest.raises(ValueError, match=r"expert 1 tokens have shape \(1, 3, 32\)"):
-        mod.apply(params, [x0, jnp.zeros((1, 3, 32))], jnp.zeros((1, 5), jnp.int32), jnp.ones((1, 5, 5), bool), [None, cond])
+        apply([x0, jnp.zeros((1, 3, 32))], jnp.ones((1, 5, 5), bool), [None, cond])
     with pytest.raises(ValueError, match="attention mask has shape"):
-        mod.apply(params, [x0, x1], jnp.zeros((1, 5), jnp.int32), jnp.ones((1, 5, 4), bool), [None, cond])
+        apply([x0, x1], jnp.ones((1, 5, 4), bool), [None, cond])
 
 
 def test_absent_expert_has_no_weights_and_keeps_indices():
     cfgs = (gemma.get_config("tiny"), None, gemma.get_config("tiny_expert"))
     mod = gemma.Module(configs=cfgs, adarms=(False, False, True), vocab_size=64, embed_dtype="float32", remat="none")
     x0, x2 = jnp.zeros((1, 2, 32)), jnp.zeros((1, 3, 16))
-    params = mod.init(
-        jax.random.key(0), jnp.zeros((1, 1), jnp.int32), [x0, None, x2], jnp.zeros((1, 5), jnp.int32),
-        jnp.ones((1, 5, 5), bool), [None, None, jnp.zeros((1, 16))], method=gemma.Module.init_all,
+    params = jax.eval_shape(
+        lambda: mod.init(
+            jax.random.key(0), jnp.zeros((1, 1), jnp.int32), [x0, None, x2], jnp.zeros((1, 5), jnp.int32),
+            jnp.ones((1, 5, 5), bool), [None, None, jnp.zeros((1, 16))], method=gemma.Module.init_all,
+        )
     )["params"]
     names = set(params["layers"]["attn"]) | set(params["layers"]) | set(params)
     assert "q_einsum_2" in names and "mlp_2" in names and "final_norm_2" in names

@@ -30,7 +30,7 @@ def random_observation(config: pi05.Pi05Config, batch: int, seed: int, masked_ca
 @pytest.fixture(scope="module")
 def tiny():
     model = pi05.Pi05(configs.get_model_config("pi05_tiny"))
-    params = init_utils.nondegenerate(model.init(jax.random.key(0)), jax.random.key(1))
+    params = init_utils.nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
     return model, params
 
 

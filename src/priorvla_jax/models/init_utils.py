@@ -8,28 +8,28 @@ fixture was made (DESIGN.md §1): kernels N(0, 1/fan_in), biases N(0, 0.05^2), s
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
+import numpy as np
 
 from priorvla_jax.models import checkpoint
 
 
-def nondegenerate(params, rng):
-    flat = checkpoint.flatten(params)
-    keys = jax.random.split(rng, len(flat))
+def nondegenerate(params, seed: int):
+    """Returns a copy of `params` (numpy leaves) with every constant leaf redrawn from `seed`."""
+    rng = np.random.default_rng([seed, 2024])
     out = {}
-    for key, (path, x) in zip(keys, sorted(flat.items()), strict=True):
-        x = jnp.asarray(x)
-        if x.size > 1 and not bool(jnp.all(x == x.reshape(-1)[0])):
+    for path, x in sorted(checkpoint.flatten(params).items()):
+        x = np.asarray(x)
+        flat = x.reshape(-1)
+        if x.size > 1 and np.any(flat != flat[0]):
             out[path] = x
             continue
         name = path.split("/")[-1]
-        noise = jax.random.normal(key, x.shape, jnp.float32)
+        noise = rng.standard_normal(x.shape)
         if name == "kernel" and x.ndim >= 2:
-            new = noise / jnp.sqrt(x.shape[-2])
+            new = noise / np.sqrt(x.shape[-2])
         elif name == "bias":
             new = 0.05 * noise
         else:  # scales (LayerNorm 1, Gemma RMSNorm 0) and anything else constant
-            new = x.astype(jnp.float32) + 0.1 * noise
+            new = x.astype(np.float64) + 0.1 * noise
         out[path] = new.astype(x.dtype)
     return checkpoint.unflatten(out)
