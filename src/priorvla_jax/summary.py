@@ -1,6 +1,8 @@
-"""Parameter counts of a named model config, from `jax.eval_shape` (nothing is allocated).
+"""Parameter counts from `jax.eval_shape` (nothing is allocated).
 
-    python -m priorvla_jax.summary pi05
+    python -m priorvla_jax.summary --config pi05                 # pi0.5 per top-level group
+    python -m priorvla_jax.summary --config pi05 --variant priorvla  # one variant, per reporting group
+    python -m priorvla_jax.summary --config pi05 --all-variants  # total / trainable of every variant
 """
 
 from __future__ import annotations
@@ -13,13 +15,15 @@ import tyro
 
 from priorvla_jax.models import checkpoint
 from priorvla_jax.models import configs
+from priorvla_jax.models import param_labels
 from priorvla_jax.models import pi05
+from priorvla_jax.models import variants
 
 _EXPERT_SUFFIX = re.compile(r"_(\d+)$")
 
 
 def top_level_group(path: str) -> str:
-    """'PaliGemma/img/...' -> 'vision (SigLIP)'; LLM leaves -> 'llm expert i'; the rest -> 'projections'."""
+    """'PaliGemma/img/...' -> vision; LLM leaves -> 'llm expert i'; the rest -> projections."""
     parts = path.split("/")
     if parts[:2] == ["PaliGemma", "img"]:
         return "vision (PaliGemma/img)"
@@ -39,16 +43,42 @@ def summarize(param_shapes) -> dict[str, int]:
     return dict(sorted(counts.items()))
 
 
-def main(config: str = "pi05") -> None:
-    """Prints parameter counts per top-level group and in total for a named model config.
+def variant_counts(name: str, base: pi05.Pi05Config) -> tuple[dict[param_labels.Label, int], int, int]:
+    spec = variants.get_variant(name, base)
+    shapes = param_labels.build_model(spec).param_shapes()
+    by_label = param_labels.count_by(spec, shapes)
+    total = sum(by_label.values())
+    trainable = sum(n for label, n in by_label.items() if label.optimizer != "frozen")
+    return by_label, total, trainable
+
+
+def main(config: str = "pi05", variant: str | None = None, all_variants: bool = False) -> None:
+    """Prints parameter counts for a named base model config.
 
     Args:
-        config: one of the registered model configs.
+        config: a registered base (pi0.5) model config.
+        variant: a model variant (PriorVLA, an ablation or a pi0.5 baseline): counts per reporting group.
+        all_variants: one line per variant with total and trainable parameters.
     """
-    model = pi05.Pi05(configs.get_model_config(config))
-    counts = summarize(model.param_shapes())
-    width = max(len(k) for k in counts)
+    base = configs.get_model_config(config)
     print(f"model config: {config}")
+    if all_variants:
+        _, _, full_ft = variant_counts("pi05_full", base)
+        print(f"  {'variant':<24} {'total':>15} {'trainable':>15} {'vs full FT':>10}")
+        for name in variants.VARIANTS:
+            _, total, trainable = variant_counts(name, base)
+            print(f"  {name:<24} {total:>15,} {trainable:>15,} {trainable / full_ft:>9.1%}")
+        return
+    if variant is not None:
+        by_label, total, trainable = variant_counts(variant, base)
+        print(f"variant: {variant} ({variants.VARIANTS[variant][0]})")
+        for label, n in sorted(by_label.items(), key=lambda kv: kv[0].report):
+            print(f"  {label.report:<24} {label.optimizer:<15} {n:>15,}")
+        print(f"params total: {total}")
+        print(f"params trainable: {trainable}")
+        return
+    counts = summarize(pi05.Pi05(base).param_shapes())
+    width = max(len(k) for k in counts)
     for group, n in counts.items():
         print(f"  {group:<{width}}  {n:>15,}")
     print(f"  {'total':<{width}}  {sum(counts.values()):>15,}")

@@ -11,20 +11,6 @@ import pytest
 from priorvla_jax.models import configs
 from priorvla_jax.models import init_utils
 from priorvla_jax.models import pi05
-from priorvla_jax.models.observation import Observation
-
-
-def random_observation(config: pi05.Pi05Config, batch: int, seed: int, masked_camera: str | None = None):
-    rng = np.random.default_rng(seed)
-    h, w = config.image_resolution
-    lengths = rng.integers(3, config.max_token_len, size=batch)
-    mask = np.arange(config.max_token_len)[None] < lengths[:, None]
-    return Observation(
-        images={k: rng.uniform(-1, 1, (batch, h, w, 3)).astype(np.float32) for k in config.camera_keys},
-        image_masks={k: np.full((batch,), k != masked_camera) for k in config.camera_keys},
-        tokenized_prompt=np.where(mask, rng.integers(1, config.vocab_size, mask.shape), 0).astype(np.int32),
-        tokenized_prompt_mask=mask,
-    )
 
 
 @pytest.fixture(scope="module")
@@ -34,9 +20,9 @@ def tiny():
     return model, params
 
 
-def test_cached_sampling_equals_full_recomputation(tiny):
+def test_cached_sampling_equals_full_recomputation(tiny, make_observation):
     model, params = tiny
-    obs = random_observation(model.config, batch=3, seed=0, masked_camera="right_wrist_0_rgb")
+    obs = make_observation(model.config, batch=3, seed=0, masked_camera="right_wrist_0_rgb")
     noise = jax.random.normal(jax.random.key(2), (3, model.config.action_horizon, model.config.action_dim))
     cached = jax.jit(model.sample_actions, static_argnames="num_steps")(params, None, obs, num_steps=5, noise=noise)
     full = jax.jit(model.sample_actions_uncached, static_argnames="num_steps")(params, None, obs, num_steps=5, noise=noise)
@@ -44,10 +30,10 @@ def test_cached_sampling_equals_full_recomputation(tiny):
     np.testing.assert_allclose(np.asarray(cached), np.asarray(full), atol=1e-5, rtol=0)
 
 
-def test_bad_observation_is_named():
+def test_bad_observation_is_named(make_observation):
     model = pi05.Pi05(configs.get_model_config("pi05_tiny"))
     params = model.param_shapes()
-    obs = random_observation(model.config, batch=1, seed=0)
+    obs = make_observation(model.config, batch=1, seed=0)
     small = dataclasses.replace(obs, images={**obs.images, "base_0_rgb": np.zeros((1, 28, 28, 3), np.float32)})
     with pytest.raises(ValueError, match=r"image 'base_0_rgb' has shape \(1, 28, 28, 3\); expected \(1, 56, 56, 3\)"):
         jax.eval_shape(lambda p: model.sample_actions(p, None, small, num_steps=2), params)

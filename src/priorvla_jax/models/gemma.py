@@ -12,6 +12,9 @@ Conventions (openpi's pi0.5, checked against its fixtures):
   `head_dim ** -0.5`, logits in float32, masked logits = a finite large negative, softmax in float32.
 - Layers are scanned (`nn.scan`, leading depth axis on every layer parameter) and optionally rematerialised.
 - The KV cache holds post-RoPE keys and values `[L, B, S, K, H]` of the tokens already processed.
+- Each layer sows its output hidden states (per expert) and its attention probabilities `[B, K, G, T, S]`
+  into the `intermediates` collection (stacked over layers; only when the caller makes it mutable), so
+  tests can check hidden states and the mask at every layer.
 """
 
 from __future__ import annotations
@@ -194,6 +197,7 @@ class Attention(nn.Module):
         logits = jnp.einsum("BTKGH,BSKH->BKGTS", q, k, preferred_element_type=jnp.float32)
         logits = jnp.where(attn_mask[:, None, None, :, :], logits, MASKED_LOGIT)
         probs = jax.nn.softmax(logits, axis=-1).astype(dtype)
+        self.sow("intermediates", "attn_probs", probs)  # a no-op unless "intermediates" is mutable
         encoded = jnp.einsum("BKGTS,BSKH->BTKGH", probs, v)
         encoded = encoded.reshape(*encoded.shape[:2], head.num_heads, head.head_dim)
 
@@ -236,6 +240,8 @@ class Block(nn.Module):
                 y = lora_lib.FeedForward(c.width, c.mlp_dim, lora=c.lora("ffn"), name="mlp" + expert_suffix(i))(y)
             ffw_out.append(y), gates.append(gate)
         xs = [_gated_residual(x, y, g) for x, y, g in zip(xs, ffw_out, gates, strict=True)]
+        # Per-layer hidden states, for tests and analysis: apply(..., mutable=["intermediates"]).
+        self.sow("intermediates", "hidden", tuple(xs))
         return xs, kv_cache
 
 
@@ -268,7 +274,7 @@ class Module(nn.Module):
             block = nn.remat(Block, prevent_cse=False, policy=policy)
         self.layers = nn.scan(
             block,
-            variable_axes={"params": 0},
+            variable_axes={"params": 0, "intermediates": 0},
             split_rngs={"params": True},
             in_axes=(0, nn.broadcast, nn.broadcast, nn.broadcast),
             length=present[0].depth,

@@ -198,22 +198,25 @@ class Pi05:
         """-> (OBS tokens [B, P, D_vlm] in dtype, valid [B, P] bool)."""
         return embed_observation(self.img, self.llm, params, obs, self.config)
 
-    def forward(self, params, obs: Observation, x_t, time) -> dict:
+    def forward(self, params, obs: Observation, x_t, time, *, collect_hidden=False) -> dict:
         """One joint pass. x_t: [B, H, A], time: [B] -> {"v_t" [B, H, A], "prefix_out" [B, P, D_vlm],
-        "suffix_out" [B, H, D_ae]}."""
+        "suffix_out" [B, H, D_ae]}; with collect_hidden also "layers": {OBS: [L, B, P, D_vlm],
+        ACT: [L, B, H, D_ae]} (hidden states after every layer)."""
         check_observation(obs, self.config.camera_keys, self.config.image_resolution, self.config.max_token_len)
         prefix, obs_valid = self.embed_prefix(params, obs)
         act, cond = embed_actions(params, x_t, time)
         layout = tg.make_layout(self.groups, {tg.OBS: prefix.shape[1], "ACT": act.shape[1]})
-        (prefix_out, suffix_out), _ = self.llm.apply(
-            {"params": params["PaliGemma"]["llm"]},
-            [prefix, act],
-            tg.positions(layout, obs_valid),
-            tg.attention_mask(layout, obs_valid),
-            [None, cond],
-        )
+        args = ([prefix, act], tg.positions(layout, obs_valid), tg.attention_mask(layout, obs_valid), [None, cond])
+        llm_params = {"params": params["PaliGemma"]["llm"]}
+        result = {}
+        if collect_hidden:
+            ((prefix_out, suffix_out), _), variables = self.llm.apply(llm_params, *args, mutable=["intermediates"])
+            obs_layers, act_layers = variables["intermediates"]["layers"]["hidden"][0]
+            result["layers"] = {tg.OBS: obs_layers, "ACT": act_layers}
+        else:
+            (prefix_out, suffix_out), _ = self.llm.apply(llm_params, *args)
         v_t = linear(params["action_out_proj"], suffix_out)
-        return {"v_t": v_t, "prefix_out": prefix_out, "suffix_out": suffix_out}
+        return {"v_t": v_t, "prefix_out": prefix_out, "suffix_out": suffix_out, **result}
 
     def compute_loss(self, params, rng, obs: Observation, actions, *, noise=None, time=None):
         """Per-step flow-matching loss [B, H] = mean over action dims of (v - u)^2 (openpi's)."""
