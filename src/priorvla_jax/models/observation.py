@@ -28,6 +28,21 @@ class Observation:
     state: jax.Array | None = None
 
     @classmethod
+    def from_batch(cls, batch: Mapping) -> Observation:
+        """From a data-loader batch (`images`, `image_masks`, `state`, `tokenized_prompt`,
+        `tokenized_prompt_mask`; `actions` / `action_is_pad` are ignored)."""
+        for key in ("images", "image_masks", "tokenized_prompt", "tokenized_prompt_mask"):
+            if key not in batch:
+                raise KeyError(f"batch is missing {key!r}; got keys {sorted(batch)}")
+        return cls(
+            images=dict(batch["images"]),
+            image_masks=dict(batch["image_masks"]),
+            tokenized_prompt=batch["tokenized_prompt"],
+            tokenized_prompt_mask=batch["tokenized_prompt_mask"],
+            state=batch.get("state"),
+        )
+
+    @classmethod
     def from_dict(cls, data: Mapping) -> Observation:
         """From `{"image": {...}, "image_mask": {...}, "tokenized_prompt": ..., "tokenized_prompt_mask": ...,
         "state": ...}` (openpi's key names)."""

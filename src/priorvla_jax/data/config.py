@@ -1,0 +1,136 @@
+"""Data configuration: dataset, policy, transforms, norm stats and tokenizer in one frozen dataclass."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import pathlib
+from typing import Any, Literal
+
+from priorvla_jax.data.lerobot_source import DatasetSpec
+from priorvla_jax.data.normalize import (
+    NormMode,
+    NormStats,
+    check_norm_stats,
+    load_norm_stats,
+    norm_stats_path,
+)
+from priorvla_jax.data.policy_base import PolicySpec, RequestPath
+from priorvla_jax.data.tokenizer import DEFAULT_MAX_TOKEN_LEN, PromptTokenizer
+from priorvla_jax.data.transforms import PipelineConfig
+
+logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """Everything needed to turn a LeRobot dataset into model batches (and requests into model inputs).
+
+    Attributes:
+      dataset: which local dataset and episodes.
+      policy: module name under `policies/` ("libero", "aloha", "droid").
+      policy_options: keyword arguments of that module's make_policy (e.g. (("adapt_to_pi", False),)).
+      repack: (request path, dataset key) pairs; None = the policy's default for its usual dataset layout.
+      action_horizon: H, steps per action chunk.
+      model_action_dim: the model's padded state/action width (32).
+      asset_id: folder under `assets_dir` with norm_stats.json; None = the policy's default.
+      assets_dir: where compute_norm_stats writes and training reads `<asset_id>/norm_stats.json`.
+      base_checkpoint_dir: if set, reuse the stats shipped in `<base_checkpoint_dir>/assets/<asset_id>/` (a
+        frozen Prior Expert expects the normalisation it was trained with) instead of `assets_dir`.
+      norm_mode: "quantile" (pi0.5's default) or "zscore".
+      tokenizer_path: SentencePiece model; None = $PRIORVLA_PALIGEMMA_TOKENIZER, then openpi's cache.
+      max_token_len: L.
+      discrete_state_input: pi0.5's prompt with the discretised state (off in openpi's LIBERO pi0.5 recipe).
+      default_prompt: used when a sample/request has no prompt (overrides the policy's default).
+      image_size: (height, width) after resize-with-pad.
+    """
+
+    dataset: DatasetSpec = DatasetSpec()
+    policy: str = "libero"
+    policy_options: tuple[tuple[str, Any], ...] = ()
+    repack: tuple[tuple[RequestPath, str], ...] | None = None
+    action_horizon: int = 50
+    model_action_dim: int = 32
+    asset_id: str | None = None
+    assets_dir: str = "assets"
+    base_checkpoint_dir: str | None = None
+    norm_mode: NormMode = "quantile"
+    tokenizer_path: str | None = None
+    max_token_len: int = DEFAULT_MAX_TOKEN_LEN
+    discrete_state_input: bool = True
+    default_prompt: str | None = None
+    image_size: tuple[int, int] = (224, 224)
+
+    def make_policy(self) -> PolicySpec:
+        import policies  # top-level package, next to src/
+
+        return policies.get_policy(self.policy, **dict(self.policy_options))
+
+    def resolved_repack(self) -> tuple[tuple[RequestPath, str], ...]:
+        return self.repack if self.repack is not None else self.make_policy().repack
+
+    def action_key(self) -> str:
+        """The dataset feature that becomes the request's "actions"."""
+        for path, source in self.resolved_repack():
+            if path == ("actions",):
+                return source
+        raise KeyError("repack maps no dataset key to request key 'actions'; training needs one")
+
+    def resolved_asset_id(self) -> str:
+        return self.asset_id if self.asset_id is not None else self.make_policy().asset_id
+
+    def norm_stats_file(self) -> pathlib.Path:
+        base = pathlib.Path(self.base_checkpoint_dir) / "assets" if self.base_checkpoint_dir else pathlib.Path(self.assets_dir)
+        return norm_stats_path(base, self.resolved_asset_id())
+
+    def load_norm_stats(self, *, check: bool = True) -> dict[str, NormStats]:
+        """Reads the stats and (by default) checks them against the policy's dims; errors stop here."""
+        stats = load_norm_stats(self.norm_stats_file())
+        if check:
+            policy = self.make_policy()
+            check_norm_stats(
+                stats, {"state": policy.state_dim, "actions": policy.action_dim}, self.norm_mode
+            ).raise_if_errors()
+        return stats
+
+    def make_tokenizer(self) -> PromptTokenizer:
+        return PromptTokenizer.from_config(self.tokenizer_path, self.max_token_len, self.discrete_state_input)
+
+    def pipeline_config(self, norm_stats: dict[str, NormStats] | None = None) -> PipelineConfig:
+        return PipelineConfig(
+            policy=self.make_policy(),
+            norm_stats=norm_stats if norm_stats is not None else self.load_norm_stats(),
+            tokenizer=self.make_tokenizer(),
+            norm_mode=self.norm_mode,
+            model_action_dim=self.model_action_dim,
+            image_size=self.image_size,
+            default_prompt=self.default_prompt,
+        )
+
+
+WorkerType = Literal["thread", "process"]
+
+
+@dataclasses.dataclass(frozen=True)
+class LoaderConfig:
+    """Batching. A batch is a pure function of (seed, step); per-host slices of the global batch.
+
+    Attributes:
+      global_batch_size: examples per step over all hosts.
+      seed: shuffling (and augmentation) seed.
+      num_workers: 0 = build batches in the calling thread; N = N threads/processes, each building whole
+        batches, `prefetch` steps ahead.
+      worker_type: "thread" (cheap start, shares the dataset) or "process" (no GIL; each opens the dataset).
+      prefetch: batches kept in flight.
+      host_index / host_count: this host's slice [host_index * B/host_count, (host_index + 1) * B/host_count).
+      augment: apply the training-only image augmentation (JAX) to each batch.
+    """
+
+    global_batch_size: int = 32
+    seed: int = 42
+    num_workers: int = 0
+    worker_type: WorkerType = "thread"
+    prefetch: int = 2
+    host_index: int = 0
+    host_count: int = 1
+    augment: bool = False
