@@ -43,3 +43,14 @@ def test_bad_observation_is_named(make_observation):
     short = dataclasses.replace(obs, tokenized_prompt=obs.tokenized_prompt[:, :5])
     with pytest.raises(ValueError, match=r"tokenized_prompt has shape \(1, 5\)"):
         jax.eval_shape(lambda p: model.sample_actions(p, None, short, num_steps=2), params)
+
+
+def test_unrolled_layers_compute_the_same(tiny, make_observation):
+    """The unrolled program (used for FLOP counts) is the same function as the scanned one."""
+    model, params = tiny
+    unrolled = pi05.Pi05(dataclasses.replace(model.config, unroll_layers=True))
+    obs = make_observation(model.config, batch=2, seed=3)
+    noise = jax.random.normal(jax.random.key(4), (2, model.config.action_horizon, model.config.action_dim))
+    a = jax.jit(model.sample_actions, static_argnames="num_steps")(params, None, obs, num_steps=3, noise=noise)
+    b = jax.jit(unrolled.sample_actions, static_argnames="num_steps")(params, None, obs, num_steps=3, noise=noise)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5, rtol=0)

@@ -258,6 +258,9 @@ class Module(nn.Module):
     vocab_size: int = PALIGEMMA_VOCAB_SIZE
     embed_dtype: str = "bfloat16"
     remat: Literal["none", "nothing_saveable", "dots_saveable"] = "nothing_saveable"
+    # Unroll the layer scan (True: fully). XLA's cost analysis counts a loop body once, so FLOP counts
+    # need the unrolled program; training and sampling keep the loop (faster compiles).
+    unroll_layers: bool = False
 
     def setup(self):
         present = [c for c in self.configs if c is not None]
@@ -278,6 +281,7 @@ class Module(nn.Module):
             split_rngs={"params": True},
             in_axes=(0, nn.broadcast, nn.broadcast, nn.broadcast),
             length=present[0].depth,
+            unroll=present[0].depth if self.unroll_layers else 1,
         )(self.configs, name="layers")
         self.final_norms = [
             None if c is None else RMSNorm(name="final_norm" + expert_suffix(i)) for i, c in enumerate(self.configs)

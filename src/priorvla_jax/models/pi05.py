@@ -43,6 +43,7 @@ class Pi05Config:
     camera_keys: tuple[str, ...] = DEFAULT_CAMERAS
     image_resolution: tuple[int, int] = (224, 224)
     remat: str = "nothing_saveable"  # "none" | jax.checkpoint_policies name
+    unroll_layers: bool = False  # fully unrolled layer loops (for XLA FLOP counts only)
 
     @property
     def vlm(self) -> gemma.Config:
@@ -152,6 +153,15 @@ def euler_sample(velocity_fn, noise, num_steps: int):
     return x_0
 
 
+def initial_noise(rng, noise, shape):
+    """The sampler's start x_1: the given noise (checked) or N(0, 1) from rng."""
+    if noise is None:
+        return jax.random.normal(rng, shape, jnp.float32)
+    if tuple(noise.shape) != tuple(shape):
+        raise ValueError(f"noise has shape {tuple(noise.shape)}; expected {tuple(shape)} (B, H, action_dim)")
+    return noise
+
+
 def cast_floating(params, dtype):
     """Casts every floating leaf to dtype (None: unchanged)."""
     if dtype is None:
@@ -175,8 +185,11 @@ class Pi05:
             vocab_size=c.vocab_size,
             embed_dtype=c.dtype,
             remat=c.remat,
+            unroll_layers=c.unroll_layers,
         )
-        self.img = siglip.Module(c.siglip, num_classes=c.vlm.width, dtype_mm=c.dtype, remat=c.remat)
+        self.img = siglip.Module(
+            c.siglip, num_classes=c.vlm.width, dtype_mm=c.dtype, remat=c.remat, unroll_layers=c.unroll_layers
+        )
 
     # -- parameters --------------------------------------------------------------------------------------
 
@@ -228,34 +241,43 @@ class Pi05:
         v_t = self.forward(params, obs, x_t, time)["v_t"]
         return jnp.mean(jnp.square(v_t - u_t), axis=-1)
 
-    def sample_actions(self, params, rng, obs: Observation, *, num_steps: int = 10, noise=None):
-        """Euler sampling with a KV-cached prefix -> actions [B, H, A] float32. Jit with num_steps static."""
+    def prefill(self, params, obs: Observation) -> dict:
+        """The prefix pass: OBS into the KV cache. -> context for `denoise_velocity`."""
         c = self.config
-        b = check_observation(obs, c.camera_keys, c.image_resolution, c.max_token_len)
-        if noise is None:
-            noise = jax.random.normal(rng, (b, c.action_horizon, c.action_dim), jnp.float32)
-        llm_params = {"params": params["PaliGemma"]["llm"]}
+        check_observation(obs, c.camera_keys, c.image_resolution, c.max_token_len)
         prefix, obs_valid = self.embed_prefix(params, obs)
         layout = tg.make_layout(self.groups, {tg.OBS: prefix.shape[1], "ACT": c.action_horizon})
         pos, mask = tg.positions(layout, obs_valid), tg.attention_mask(layout, obs_valid)
         pre, step = layout.stage_span("prefix"), layout.stage_span("step")
-        _, kv_cache = self.llm.apply(llm_params, [prefix, None], pos[:, pre], mask[:, pre, pre])
+        _, kv_cache = self.llm.apply({"params": params["PaliGemma"]["llm"]}, [prefix, None], pos[:, pre], mask[:, pre, pre])
+        return {"kv_cache": kv_cache, "positions": pos[:, step], "mask": mask[:, step, :]}
 
-        def velocity(x_t, t):
-            act, cond = embed_actions(params, x_t, jnp.broadcast_to(t, (b,)))
-            (_, out), _ = self.llm.apply(
-                llm_params, [None, act], pos[:, step], mask[:, step, :], [None, cond], kv_cache=kv_cache
-            )
-            return linear(params["action_out_proj"], out)
+    def denoise_velocity(self, params, context: dict, x_t, t):
+        """One denoising step's velocity [B, H, A] at x_t and scalar time t, reading the KV cache."""
+        b = x_t.shape[0]
+        act, cond = embed_actions(params, x_t, jnp.broadcast_to(t, (b,)))
+        (_, out), _ = self.llm.apply(
+            {"params": params["PaliGemma"]["llm"]},
+            [None, act],
+            context["positions"],
+            context["mask"],
+            [None, cond],
+            kv_cache=context["kv_cache"],
+        )
+        return linear(params["action_out_proj"], out)
 
-        return euler_sample(velocity, noise, num_steps)
+    def sample_actions(self, params, rng, obs: Observation, *, num_steps: int = 10, noise=None):
+        """Euler sampling with a KV-cached prefix -> actions [B, H, A] float32. Jit with num_steps static."""
+        context = self.prefill(params, obs)
+        c = self.config
+        noise = initial_noise(rng, noise, (context["positions"].shape[0], c.action_horizon, c.action_dim))
+        return euler_sample(lambda x_t, t: self.denoise_velocity(params, context, x_t, t), noise, num_steps)
 
     def sample_actions_uncached(self, params, rng, obs: Observation, *, num_steps: int = 10, noise=None):
         """Reference sampler that recomputes the whole sequence every step (for tests; slow)."""
         c = self.config
         b = check_observation(obs, c.camera_keys, c.image_resolution, c.max_token_len)
-        if noise is None:
-            noise = jax.random.normal(rng, (b, c.action_horizon, c.action_dim), jnp.float32)
+        noise = initial_noise(rng, noise, (b, c.action_horizon, c.action_dim))
         return euler_sample(
             lambda x_t, t: self.forward(params, obs, x_t, jnp.broadcast_to(t, (b,)))["v_t"], noise, num_steps
         )

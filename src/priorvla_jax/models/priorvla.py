@@ -134,8 +134,11 @@ class PriorVLA:
             vocab_size=b.vocab_size,
             embed_dtype=b.dtype,
             remat=b.remat,
+            unroll_layers=b.unroll_layers,
         )
-        self.img = siglip.Module(b.siglip, num_classes=b.vlm.width, dtype_mm=b.dtype, remat=b.remat)
+        self.img = siglip.Module(
+            b.siglip, num_classes=b.vlm.width, dtype_mm=b.dtype, remat=b.remat, unroll_layers=b.unroll_layers
+        )
         self.pi05 = pi05.Pi05(b)  # the base model: the source of initial weights and the reference
 
     # -- parameters --------------------------------------------------------------------------------------
@@ -269,36 +272,48 @@ class PriorVLA:
         v_t = self.forward(params, obs, x_t, time)["v_t"]
         return jnp.mean(jnp.square(v_t - u_t), axis=-1)
 
-    def sample_actions(self, params, rng, obs: Observation, *, num_steps: int = 10, noise=None):
-        """OBS + SQ once into the KV cache; each Euler step one joint pass of N1, MQ, AQ, N2 through PE and
-        AE reading the cache. -> actions [B, H, A] float32. Jit with num_steps static."""
+    def prefill(self, params, obs: Observation) -> dict:
+        """The prefix pass: OBS + SQ through the VLM into the KV cache. -> context for `denoise_velocity`."""
         c = self.config.base
-        b = check_observation(obs, c.camera_keys, c.image_resolution, c.max_token_len)
-        if noise is None:
-            noise = jax.random.normal(rng, (b, c.action_horizon, c.action_dim), jnp.float32)
-        llm_params = {"params": params["PaliGemma"]["llm"]}
+        check_observation(obs, c.camera_keys, c.image_resolution, c.max_token_len)
         layout = tg.make_layout(self.groups, self.lengths)
         prefix_tokens, obs_valid = self.embed_prefix(params, obs)
         pos, mask = tg.positions(layout, obs_valid), tg.attention_mask(layout, obs_valid)
         pre, step = layout.stage_span("prefix"), layout.stage_span("step")
         prefix_in = tg.tokens_per_expert(layout, "prefix", prefix_tokens, 3)
-        _, kv_cache = self.llm.apply(llm_params, prefix_in, pos[:, pre], mask[:, pre, pre])
+        _, kv_cache = self.llm.apply({"params": params["PaliGemma"]["llm"]}, prefix_in, pos[:, pre], mask[:, pre, pre])
+        return {"kv_cache": kv_cache, "positions": pos[:, step], "mask": mask[:, step, :]}
 
-        def velocity(x_t, t):
-            step_tokens, conds = self.embed_step(params, x_t, jnp.broadcast_to(t, (b,)))
-            step_in = tg.tokens_per_expert(layout, "step", step_tokens, 3)
-            conds = [None if e is None else cond for e, cond in zip(step_in, conds, strict=True)]
-            outs, _ = self.llm.apply(llm_params, step_in, pos[:, step], mask[:, step, :], conds, kv_cache=kv_cache)
-            return self.velocity_from_hidden(params, tg.split_outputs(layout, "step", outs)["N2"])
+    def denoise_velocity(self, params, context: dict, x_t, t):
+        """One Euler step's AE velocity [B, H, A]: one joint pass of N1, MQ, AQ, N2 through PE and AE
+        reading the cache."""
+        layout = tg.make_layout(self.groups, self.lengths)
+        step_tokens, conds = self.embed_step(params, x_t, jnp.broadcast_to(t, (x_t.shape[0],)))
+        step_in = tg.tokens_per_expert(layout, "step", step_tokens, 3)
+        conds = [None if e is None else cond for e, cond in zip(step_in, conds, strict=True)]
+        outs, _ = self.llm.apply(
+            {"params": params["PaliGemma"]["llm"]},
+            step_in,
+            context["positions"],
+            context["mask"],
+            conds,
+            kv_cache=context["kv_cache"],
+        )
+        return self.velocity_from_hidden(params, tg.split_outputs(layout, "step", outs)["N2"])
 
-        return pi05.euler_sample(velocity, noise, num_steps)
+    def sample_actions(self, params, rng, obs: Observation, *, num_steps: int = 10, noise=None):
+        """OBS + SQ once into the KV cache; each Euler step one joint pass of N1, MQ, AQ, N2 through PE and
+        AE reading the cache. -> actions [B, H, A] float32. Jit with num_steps static."""
+        c = self.config.base
+        context = self.prefill(params, obs)
+        noise = pi05.initial_noise(rng, noise, (context["positions"].shape[0], c.action_horizon, c.action_dim))
+        return pi05.euler_sample(lambda x_t, t: self.denoise_velocity(params, context, x_t, t), noise, num_steps)
 
     def sample_actions_uncached(self, params, rng, obs: Observation, *, num_steps: int = 10, noise=None):
         """Reference sampler recomputing all six groups every step (for tests)."""
         c = self.config.base
         b = check_observation(obs, c.camera_keys, c.image_resolution, c.max_token_len)
-        if noise is None:
-            noise = jax.random.normal(rng, (b, c.action_horizon, c.action_dim), jnp.float32)
+        noise = pi05.initial_noise(rng, noise, (b, c.action_horizon, c.action_dim))
         return pi05.euler_sample(
             lambda x_t, t: self.forward(params, obs, x_t, jnp.broadcast_to(t, (b,)))["v_t"], noise, num_steps
         )

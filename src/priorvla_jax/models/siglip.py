@@ -88,6 +88,7 @@ class Module(nn.Module):
     num_classes: int
     dtype_mm: str = "float32"
     remat: Literal["none", "nothing_saveable", "dots_saveable"] = "nothing_saveable"
+    unroll_layers: bool = False  # see gemma.Module.unroll_layers
 
     @nn.compact
     def __call__(self, image):
@@ -103,7 +104,7 @@ class Module(nn.Module):
             "pos_embedding", nn.initializers.normal(stddev=1 / np.sqrt(c.width)), (1, h * w, c.width), jnp.float32
         )
         x = (x + posemb).astype(self.dtype_mm)
-        x = _Encoder(c, self.dtype_mm, self.remat, name="Transformer")(x)
+        x = _Encoder(c, self.dtype_mm, self.remat, self.unroll_layers, name="Transformer")(x)
         # openpi zero-initialises the head, so fresh image tokens are all equal (its bias).
         return nn.Dense(self.num_classes, dtype=self.dtype_mm, kernel_init=nn.initializers.zeros, name="head")(x)
 
@@ -112,6 +113,7 @@ class _Encoder(nn.Module):
     config: Config
     dtype_mm: str
     remat: str
+    unroll_layers: bool
 
     @nn.compact
     def __call__(self, x):
@@ -120,6 +122,11 @@ class _Encoder(nn.Module):
         if self.remat != "none":
             block = nn.remat(block, prevent_cse=False, policy=getattr(jax.checkpoint_policies, self.remat))
         x, _ = nn.scan(
-            block, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=nn.broadcast, length=c.depth
+            block,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            in_axes=nn.broadcast,
+            length=c.depth,
+            unroll=c.depth if self.unroll_layers else 1,
         )(mlp_dim=c.mlp_dim, num_heads=c.num_heads, dtype_mm=self.dtype_mm, name="encoderblock")(x, None)
         return nn.LayerNorm(epsilon=1e-6, name="encoder_norm", dtype=self.dtype_mm)(x)
