@@ -1,0 +1,103 @@
+"""Where training batches come from: the LeRobot pipeline, or an in-memory synthetic source (tests,
+benchmarks). Both give `batch_at(step)`: a pure function of (seed, step), so a resumed run sees the same
+data, in the loader's structure (images, image_masks, state, tokenized_prompt, tokenized_prompt_mask,
+actions, action_is_pad)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from priorvla_jax.models.pi05 import Pi05Config
+
+
+class SyntheticSource:
+    """A fixed pool of `num_examples` random examples whose actions depend on the images and prompt, so a
+    model can learn (and overfit) them. Batches draw from the pool by (seed, step)."""
+
+    def __init__(
+        self,
+        base: Pi05Config,
+        batch_size: int,
+        *,
+        seed: int = 0,
+        num_examples: int = 64,
+        fixed_batch: bool = False,
+        fixed_draws: bool = False,
+        host_count: int = 1,
+        host_index: int = 0,
+    ):
+        """fixed_batch: every step gets the same first `batch_size` examples; fixed_draws: each example
+        also carries fixed flow-matching noise and time (then a batch is entirely fixed: overfitting)."""
+        rng = np.random.default_rng([seed, 7])
+        h, w = base.image_resolution
+        n = num_examples
+        self.base, self.batch_size, self.seed = base, batch_size, seed
+        self.host_count, self.host_index, self.fixed_batch = host_count, host_index, fixed_batch
+        lengths = rng.integers(3, base.max_token_len // 2, size=n)
+        mask = np.arange(base.max_token_len)[None] < lengths[:, None]
+        images = {k: rng.uniform(-1, 1, (n, h, w, 3)).astype(np.float32) for k in base.camera_keys}
+        tokens = np.where(mask, rng.integers(1, base.vocab_size, mask.shape), 0).astype(np.int32)
+        # A smooth target chunk determined by the example's content.
+        feat = np.stack([images[base.camera_keys[0]].mean((1, 2, 3)), lengths / base.max_token_len], 1)
+        t = np.linspace(0, 1, base.action_horizon)
+        proj = rng.normal(size=(2, base.action_dim))
+        actions = np.tanh(feat @ proj)[:, None, :] * np.cos(np.pi * t)[None, :, None]
+        self.pool = {
+            "images": images,
+            "image_masks": {k: np.ones(n, bool) for k in base.camera_keys},
+            "state": np.zeros((n, base.action_dim), np.float32),
+            "tokenized_prompt": tokens,
+            "tokenized_prompt_mask": mask,
+            "actions": actions.astype(np.float32),
+            "action_is_pad": np.zeros((n, base.action_horizon), bool),
+        }
+        if fixed_draws:
+            self.pool["noise"] = rng.normal(size=actions.shape).astype(np.float32)
+            self.pool["time"] = rng.uniform(0.05, 0.95, size=n).astype(np.float32)
+        self.num_examples = n
+
+    def indices_at(self, step: int) -> np.ndarray:
+        if self.fixed_batch:
+            idx = np.arange(self.batch_size) % self.num_examples
+        else:
+            idx = np.random.default_rng([self.seed, step]).integers(0, self.num_examples, size=self.batch_size)
+        per_host = self.batch_size // self.host_count
+        return idx[self.host_index * per_host : (self.host_index + 1) * per_host]
+
+    def batch_at(self, step: int) -> dict:
+        idx = self.indices_at(step)
+        take = lambda x: x[idx]
+        return {
+            k: ({c: take(v) for c, v in x.items()} if isinstance(x, dict) else take(x)) for k, x in self.pool.items()
+        }
+
+    def norm_stats_json(self) -> str | None:
+        return None
+
+    def close(self) -> None:
+        pass
+
+
+class LeRobotBatches:
+    """The real pipeline (data issue): `DataLoader.batch_at`, with the norm stats it normalised with."""
+
+    def __init__(self, data_config, loader_config):
+        from priorvla_jax.data.loader import DataLoader
+
+        self.data_config = data_config
+        self.loader = DataLoader(data_config, loader_config)
+
+    def batch_at(self, step: int) -> dict:
+        return self.loader.batch_at(step)
+
+    def iterate(self, start_step: int):
+        return self.loader.iterate(start_step)
+
+    def norm_stats_json(self) -> str | None:
+        path = self.data_config.norm_stats_file()
+        return path.read_text() if path.is_file() else json.dumps({"norm_stats": {}})
+
+    def close(self) -> None:
+        self.loader.close()

@@ -1,0 +1,322 @@
+"""The training loop: `python train.py <config>` (see train.py) ends up in `train(config)`.
+
+Only trainable parameters are differentiated and optimised; frozen ones are a separate, bfloat16 input of
+the step. Per-step randomness is `fold_in(key(seed), step)`; batches are a pure function of (seed, step);
+so a resumed run reproduces the uninterrupted one exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+import shutil
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from priorvla_jax.models import checkpoint as params_io
+from priorvla_jax.models import param_labels
+from priorvla_jax.models import pi05
+from priorvla_jax.models.observation import Observation
+from priorvla_jax.models.priorvla import PriorVLA
+from priorvla_jax.training import checkpoints
+from priorvla_jax.training import sharding
+from priorvla_jax.training import state as state_lib
+from priorvla_jax.training.config import TrainConfig
+from priorvla_jax.training.optimizer import lr_schedule, make_optimizer
+
+
+class NonFiniteError(FloatingPointError):
+    """A non-finite loss or gradient norm; training stops and the last good checkpoint stays as it was."""
+
+
+class ExperimentExistsError(FileExistsError):
+    pass
+
+
+# --- weights ------------------------------------------------------------------------------------------------
+
+
+def initial_params(config: TrainConfig, model) -> dict:
+    """Random init, an openpi pi0.5 checkpoint (PriorVLA: PE = it, AE = a copy, fresh queries) or ours."""
+    w = config.weights
+    rng = jax.random.key(config.seed)
+    if w.source == "none":
+        return jax.jit(model.init)(rng)
+    if w.path is None:
+        raise ValueError(f"weights.source={w.source!r} needs weights.path (an Orbax params/ directory)")
+    if w.source == "openpi":
+        base = model.pi05 if isinstance(model, PriorVLA) else model
+        pi05_params = params_io.restore_params(w.path, expected=base.param_shapes())
+        return model.init_from_pi05(pi05_params, rng) if isinstance(model, PriorVLA) else pi05_params
+    if w.source == "checkpoint":
+        return params_io.restore_params(w.path, expected=model.param_shapes())
+    raise ValueError(f"unknown weights.source {w.source!r}; expected none, openpi or checkpoint")
+
+
+# --- the step -----------------------------------------------------------------------------------------------
+
+
+def make_train_step(config: TrainConfig, model, tx: optax.GradientTransformation):
+    """(state, batch) -> (state, metrics). The batch is the loader's dict; noise and time are drawn for the
+    whole global batch from fold_in(seed, step) (or taken from the batch's optional "noise" and "time"),
+    then split into micro-batches, so accumulation equals one big batch."""
+    schedule = lr_schedule(config.optimizer)
+    accum = config.grad_accum_steps
+    base_key = jax.random.key(config.seed)
+
+    def loss_fn(trainable, frozen, batch, noise, time):
+        params = state_lib.merge(trainable, frozen)
+        per_step = model.compute_loss(
+            params, None, Observation.from_batch(batch), batch["actions"], noise=noise, time=time
+        )
+        pad = batch["action_is_pad"] if config.mask_padded_actions else None
+        return pi05.masked_mean_loss(per_step, pad)
+
+    def train_step(state: state_lib.TrainState, batch):
+        rng = jax.random.fold_in(base_key, state.step)
+        if "noise" in batch:  # a batch may carry its own flow-matching draws (a fully fixed batch)
+            noise, time = batch["noise"], batch["time"]
+        else:
+            noise, time = pi05.flow_matching_draws(rng, batch["actions"])
+        grad_fn = jax.value_and_grad(loss_fn)
+        if accum == 1:
+            loss, grads = grad_fn(state.trainable, state.frozen, batch, noise, time)
+        else:
+            micro = jax.tree.map(lambda x: x.reshape(accum, x.shape[0] // accum, *x.shape[1:]), (batch, noise, time))
+
+            def body(carry, mb):
+                loss_sum, grad_sum = carry
+                b, n, t = mb
+                loss, grads = grad_fn(state.trainable, state.frozen, b, n, t)
+                return (loss_sum + loss, jax.tree.map(jnp.add, grad_sum, grads)), None
+
+            zeros = jax.tree.map(jnp.zeros_like, state.trainable)
+            (loss, grads), _ = jax.lax.scan(body, (jnp.zeros((), jnp.float32), zeros), micro)
+            loss, grads = loss / accum, jax.tree.map(lambda g: g / accum, grads)
+        updates, opt_state = tx.update(grads, state.opt_state, state.trainable)
+        trainable = optax.apply_updates(state.trainable, updates)
+        ema = state.ema
+        if ema is not None:
+            d = config.ema_decay
+            ema = jax.tree.map(lambda old, new: d * old + (1 - d) * new, ema, trainable)
+        new_state = dataclasses.replace(state, step=state.step + 1, trainable=trainable, opt_state=opt_state, ema=ema)
+        metrics = {"loss": loss, "grad_norm": optax.global_norm(grads), "lr": schedule(state.step)}
+        return new_state, metrics
+
+    return train_step
+
+
+def init_state(config: TrainConfig, params) -> tuple[state_lib.TrainState, optax.GradientTransformation]:
+    trainable, frozen, groups = state_lib.split(config.model, params)
+    if not trainable:
+        raise ValueError(f"config {config.name!r} has no trainable parameters")
+    tx = make_optimizer(config.optimizer, groups)
+    opt_state = (jax.eval_shape if _abstract(trainable) else lambda f, x: f(x))(tx.init, trainable)
+    # The EMA starts as a copy (its own buffers: the step donates the state).
+    ema = None if config.ema_decay is None else (dict(trainable) if _abstract(trainable) else jax.tree.map(jnp.copy, trainable))
+    step = jax.ShapeDtypeStruct((), jnp.int32) if _abstract(trainable) else jnp.zeros((), jnp.int32)
+    return state_lib.TrainState(step=step, trainable=trainable, frozen=frozen, opt_state=opt_state, ema=ema), tx
+
+
+def _abstract(tree) -> bool:
+    return any(isinstance(x, jax.ShapeDtypeStruct) for x in jax.tree.leaves(tree))
+
+
+def state_shardings(state, mesh, min_size: int):
+    return jax.tree.map(
+        lambda x: jax.sharding.NamedSharding(mesh, sharding.fsdp_spec(tuple(x.shape), mesh.shape["fsdp"], min_size)),
+        state,
+    )
+
+
+# --- checkpoint helpers -------------------------------------------------------------------------------------
+
+
+def served_params(state: state_lib.TrainState) -> dict:
+    """What `params/` holds: the EMA weights when EMA is on, merged with the frozen ones."""
+    return state_lib.merge(state.ema if state.ema is not None else state.trainable, state.frozen)
+
+
+def _resume_payload(state: state_lib.TrainState) -> dict:
+    return {"step": state.step, "trainable": state.trainable, "opt_state": state.opt_state, "ema": state.ema}
+
+
+def _restore(step_dir: pathlib.Path, state: state_lib.TrainState, model) -> state_lib.TrainState:
+    payload = checkpoints.restore_train_state(step_dir, _resume_payload(state))
+    stored = params_io.flatten(params_io.restore_params(step_dir / "params", expected=model.param_shapes()))
+    frozen = {p: jnp.asarray(stored[p], state.frozen[p].dtype) for p in state.frozen}
+    return state_lib.TrainState(
+        step=jnp.asarray(payload["step"], jnp.int32),
+        trainable=jax.tree.map(jnp.asarray, payload["trainable"]),
+        frozen=frozen,
+        opt_state=jax.tree.map(jnp.asarray, payload["opt_state"]),
+        ema=None if payload["ema"] is None else jax.tree.map(jnp.asarray, payload["ema"]),
+    )
+
+
+# --- the loop -----------------------------------------------------------------------------------------------
+
+
+def _prepare_exp_dir(config: TrainConfig, *, resume: bool, overwrite: bool) -> pathlib.Path:
+    if not config.exp_name:
+        raise ValueError("--exp-name is required (checkpoints go to <checkpoint_dir>/<config>/<exp_name>/)")
+    exp_dir = checkpoints.experiment_dir(config.checkpoint_dir, config.name, config.exp_name)
+    if resume and overwrite:
+        raise ValueError("--resume and --overwrite are exclusive")
+    if exp_dir.exists() and not resume:
+        if not overwrite:
+            raise ExperimentExistsError(
+                f"experiment directory {exp_dir} exists: pass --resume to continue it or --overwrite to replace it"
+            )
+        shutil.rmtree(exp_dir)
+    exp_dir.mkdir(parents=True, exist_ok=True)
+    checkpoints.remove_partial_saves(exp_dir)
+    return exp_dir
+
+
+def make_source(config: TrainConfig):
+    from priorvla_jax.training.sources import LeRobotBatches
+
+    return LeRobotBatches(config.data, dataclasses.replace(config.loader, seed=config.seed))
+
+
+def train(
+    config: TrainConfig,
+    *,
+    source=None,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    fsdp_min_size: int = 2**20,
+    stop_after: int | None = None,
+    params: dict | None = None,
+    devices=None,
+) -> dict[str, Any]:
+    """Runs (or continues) training; returns {"exp_dir", "step", "metrics": [per logged step], "state"}.
+
+    source: an object with `batch_at(step)` (default: the config's LeRobot pipeline).
+    stop_after: stop after this many steps of this call (to test resuming; the schedule is unchanged).
+    params: initial parameters instead of the config's weight loader (tests).
+    devices: the devices of the mesh (default all).
+    fsdp_min_size: arrays with at least this many elements are sharded over the FSDP axis.
+    """
+    exp_dir = _prepare_exp_dir(config, resume=resume, overwrite=overwrite)
+    (exp_dir / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2, default=str))
+    model = config.build_model()
+    mesh = sharding.make_mesh(config.fsdp_devices, devices)
+    source = make_source(config) if source is None else source
+    assets = {}
+    stats = source.norm_stats_json()
+    if stats is not None:
+        assets[f"{config.data.resolved_asset_id()}/norm_stats.json"] = stats
+    selection = getattr(getattr(source, "loader", None), "selection", None)
+    if selection is not None:
+        selection.save(exp_dir / "episodes.json")
+
+    done = checkpoints.saved_steps(exp_dir)
+    abstract_state, _ = init_state(config, model.param_shapes())
+    shardings = state_shardings(abstract_state, mesh, fsdp_min_size)
+    if resume and done:
+        state, tx = init_state(config, model.param_shapes())  # abstract: the structure to restore into
+        state = _restore(exp_dir / str(done[-1]), state, model)
+    else:
+        state, tx = init_state(config, initial_params(config, model) if params is None else params)
+    state = jax.device_put(state, shardings)
+    step_fn = jax.jit(
+        make_train_step(config, model, tx),
+        in_shardings=(shardings, sharding.batch_sharding(mesh)),
+        out_shardings=(shardings, sharding.replicated(mesh)),
+        donate_argnums=0,
+    )
+
+    start = int(state.step)
+    end = config.num_train_steps if stop_after is None else min(config.num_train_steps, start + stop_after)
+    logged: list[dict] = []
+    wandb_run = _init_wandb(config) if config.wandb_enabled else None
+    bar = _progress(start, config.num_train_steps, progress)
+    t_last, steps_since = time.perf_counter(), 0
+    with (exp_dir / "metrics.jsonl").open("a") as metrics_file:
+        for step in range(start, end):
+            batch = sharding.global_batch(source.batch_at(step), mesh)
+            state, metrics = step_fn(state, batch)
+            loss, grad_norm = float(metrics["loss"]), float(metrics["grad_norm"])
+            if not (math.isfinite(loss) and math.isfinite(grad_norm)):
+                raise NonFiniteError(
+                    f"non-finite {'loss' if not math.isfinite(loss) else 'gradient norm'} at step {step} "
+                    f"(loss {loss}, grad norm {grad_norm}); stopped, the last checkpoint in {exp_dir} is intact"
+                )
+            steps_since += 1
+            done_steps = step + 1
+            if done_steps % config.log_interval == 0 or done_steps == end:
+                now = time.perf_counter()
+                record = {
+                    "step": done_steps,
+                    "loss": loss,
+                    "grad_norm": grad_norm,
+                    "lr": float(metrics["lr"]),
+                    "steps_per_s": steps_since / max(now - t_last, 1e-9),
+                }
+                t_last, steps_since = now, 0
+                metrics_file.write(json.dumps(record) + "\n")
+                metrics_file.flush()
+                logged.append(record)
+                if wandb_run is not None:
+                    wandb_run.log(record, step=done_steps)
+            if bar is not None:
+                bar.set_postfix(loss=f"{loss:.4f}", grad=f"{grad_norm:.3f}", lr=f"{float(metrics['lr']):.2e}")
+                bar.update(1)
+            if done_steps % config.save_interval == 0 or done_steps == config.num_train_steps:
+                checkpoints.save(
+                    exp_dir, done_steps, params=served_params(state), train_state=_resume_payload(state), assets=assets
+                )
+                checkpoints.apply_keep_policy(exp_dir, keep_period=config.keep_period, keep_from=config.keep_from)
+    if bar is not None:
+        bar.close()
+    if wandb_run is not None:
+        wandb_run.finish()
+    return {"exp_dir": exp_dir, "step": int(state.step), "metrics": logged, "state": state}
+
+
+def _progress(start: int, total: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=start, desc="train", unit="step", dynamic_ncols=True)
+
+
+def _init_wandb(config: TrainConfig):
+    try:
+        import wandb
+    except ImportError as err:
+        raise ImportError("wandb_enabled=True but wandb is not installed (pip install wandb); it is optional") from err
+    return wandb.init(project="priorvla-jax", name=f"{config.name}/{config.exp_name}", config=dataclasses.asdict(config))
+
+
+# --- dry run ------------------------------------------------------------------------------------------------
+
+
+def dry_run_report(config: TrainConfig) -> str:
+    """Per reporting group: optimiser group, learning-rate multiplier, storage dtype and count; then the
+    totals. Built with jax.eval_shape: nothing is allocated."""
+    model = config.build_model()
+    shapes = model.param_shapes()
+    multipliers = dict(config.optimizer.lr_multipliers)
+    counts = param_labels.count_by(config.model, shapes)
+    lines = [f"config: {config.name}", f"  {'group':<24} {'optimiser group':<16} {'lr x':>5} {'dtype':>9} {'params':>15}"]
+    for label, n in sorted(counts.items(), key=lambda kv: (kv[0].optimizer == "frozen", kv[0].report)):
+        frozen = label.optimizer == "frozen"
+        mult = "-" if frozen else f"{multipliers[label.optimizer]:g}"
+        dtype = np.dtype(state_lib.FROZEN_DTYPE if frozen else state_lib.TRAINABLE_DTYPE).name
+        lines.append(f"  {label.report:<24} {label.optimizer:<16} {mult:>5} {dtype:>9} {n:>15,}")
+    total = sum(counts.values())
+    trainable = sum(n for label, n in counts.items() if label.optimizer != "frozen")
+    lines += [f"params total: {total}", f"params trainable: {trainable}"]
+    return "\n".join(lines)

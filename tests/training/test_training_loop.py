@@ -1,0 +1,226 @@
+"""The training loop on tiny configs with non-degenerate parameters: what trains, the optimiser recipe,
+overfitting, exact resume, checkpoints, non-finite stops, the dry run."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from priorvla_jax.models import checkpoint as params_io
+from priorvla_jax.models import init_utils
+from priorvla_jax.models import param_labels
+from priorvla_jax.training import checkpoints
+from priorvla_jax.training import config as config_lib
+from priorvla_jax.training import optimizer as optimizer_lib
+from priorvla_jax.training import sources
+from priorvla_jax.training import state as state_lib
+from priorvla_jax.training import trainer
+
+
+def tiny_config(tmp_path, name="priorvla_tiny", **overrides):
+    cfg = config_lib.get_config(name)
+    defaults = dict(exp_name="test", checkpoint_dir=str(tmp_path / "ckpt"), log_interval=1, save_interval=1000, num_train_steps=6)
+    return dataclasses.replace(cfg, **{**defaults, **overrides})
+
+
+@pytest.fixture(scope="module")
+def tiny_params():
+    cfg = config_lib.get_config("priorvla_tiny")
+    model = cfg.build_model()
+    return init_utils.nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
+
+
+def source_for(cfg, **kw):
+    return sources.SyntheticSource(cfg.base, cfg.loader.global_batch_size, seed=cfg.seed, num_examples=16, **kw)
+
+
+def test_frozen_bit_identical_trainable_changed_and_resume_is_exact(tmp_path, tiny_params):
+    """2k steps straight == k steps, stop, --resume k more: identical losses and parameters. The straight
+    run also shows every frozen parameter bit-identical to its start and every trainable leaf changed."""
+    straight_cfg = tiny_config(tmp_path, exp_name="straight", save_interval=3)
+    straight = trainer.train(straight_cfg, source=source_for(straight_cfg), params=tiny_params, progress=False)
+
+    trainable0, frozen0, groups = state_lib.split(straight_cfg.model, tiny_params)
+    final = straight["state"]
+    assert set(final.frozen) == set(frozen0) and frozen0
+    for path, x in frozen0.items():
+        assert final.frozen[path].dtype == jnp.bfloat16
+        np.testing.assert_array_equal(np.asarray(final.frozen[path]), np.asarray(x), err_msg=path)
+    changed_groups = {g: [] for g in set(groups.values())}
+    for path, x in trainable0.items():
+        assert final.trainable[path].dtype == jnp.float32
+        changed_groups[groups[path]].append(bool(np.any(np.asarray(final.trainable[path]) != np.asarray(x))))
+    assert set(changed_groups) == {"trainable", "scene_queries", "motor_queries", "action_queries"}
+    for g, changed in changed_groups.items():
+        assert all(changed), f"group {g}: {changed.count(False)} of {len(changed)} leaves unchanged"
+
+    split_cfg = tiny_config(tmp_path, exp_name="split", save_interval=3)
+    first = trainer.train(split_cfg, source=source_for(split_cfg), params=tiny_params, progress=False, stop_after=3)
+    assert first["step"] == 3
+    second = trainer.train(split_cfg, source=source_for(split_cfg), progress=False, resume=True)
+    assert second["step"] == 6
+    losses = lambda r: [(m["step"], m["loss"], m["grad_norm"]) for m in r["metrics"]]
+    assert losses(first) + losses(second) == losses(straight)
+    for part in ("trainable", "frozen", "ema"):
+        a, b = getattr(straight["state"], part), getattr(second["state"], part)
+        for path in a:
+            np.testing.assert_array_equal(np.asarray(a[path]), np.asarray(b[path]), err_msg=f"{part} {path}")
+    a_opt, b_opt = jax.tree.leaves(straight["state"].opt_state), jax.tree.leaves(second["state"].opt_state)
+    for x, y in zip(a_opt, b_opt, strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # metrics.jsonl holds every logged step of both parts, in order.
+    rows = [json.loads(line) for line in (second["exp_dir"] / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [1, 2, 3, 4, 5, 6]
+    assert {"step", "loss", "grad_norm", "lr"} <= set(rows[0])
+
+
+def test_checkpoint_layout_and_served_params_are_the_ema(tmp_path, tiny_params):
+    cfg = tiny_config(tmp_path, num_train_steps=2, save_interval=2)
+    result = trainer.train(cfg, source=source_for(cfg), params=tiny_params, progress=False)
+    step_dir = result["exp_dir"] / "2"
+    assert (step_dir / "params").is_dir() and (step_dir / "train_state").is_dir()
+    model = cfg.build_model()
+    served = params_io.flatten(params_io.restore_params(step_dir / "params", expected=model.param_shapes()))
+    state = result["state"]
+    for path, x in state.ema.items():
+        np.testing.assert_array_equal(served[path], np.asarray(x), err_msg=path)
+    assert any(np.any(np.asarray(state.ema[p]) != np.asarray(state.trainable[p])) for p in state.ema)
+    # Reusing the experiment name needs --resume or --overwrite.
+    with pytest.raises(trainer.ExperimentExistsError, match="--resume .* --overwrite"):
+        trainer.train(cfg, source=source_for(cfg), params=tiny_params, progress=False)
+
+
+def test_partial_save_never_looks_like_a_checkpoint(tmp_path, tiny_params, monkeypatch):
+    cfg = tiny_config(tmp_path, num_train_steps=4, save_interval=2)
+    calls = {"n": 0}
+    real_save_params = params_io.save_params
+
+    def crash_on_second_save(path, params):
+        calls["n"] += 1
+        real_save_params(path, params)
+        if calls["n"] == 2:
+            raise KeyboardInterrupt("killed mid-save")
+
+    monkeypatch.setattr(params_io, "save_params", crash_on_second_save)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.train(cfg, source=source_for(cfg), params=tiny_params, progress=False)
+    exp_dir = checkpoints.experiment_dir(cfg.checkpoint_dir, cfg.name, cfg.exp_name)
+    assert checkpoints.saved_steps(exp_dir) == [2]  # step 4's half-written save is not a checkpoint
+    assert list(exp_dir.glob(".tmp-*"))
+    monkeypatch.setattr(params_io, "save_params", real_save_params)
+    resumed = trainer.train(cfg, source=source_for(cfg), progress=False, resume=True)
+    assert resumed["step"] == 4 and not list(exp_dir.glob(".tmp-*"))
+    assert checkpoints.saved_steps(exp_dir) == [4]
+
+
+def test_keep_policy(tmp_path):
+    exp = tmp_path / "exp"
+    for s in (1000, 2000, 19000, 20000, 21000, 22000, 22500):
+        (exp / str(s) / "train_state").mkdir(parents=True)
+    deleted = checkpoints.apply_keep_policy(exp, keep_period=1000, keep_from=20000)
+    assert deleted == [1000, 2000, 19000]
+    assert checkpoints.saved_steps(exp) == [20000, 21000, 22000, 22500]
+
+
+def test_non_finite_loss_stops_with_the_step_and_keeps_the_last_checkpoint(tmp_path, tiny_params):
+    cfg = tiny_config(tmp_path, num_train_steps=6, save_interval=2)
+
+    class PoisonedSource(sources.SyntheticSource):
+        def batch_at(self, step):
+            batch = super().batch_at(step)
+            if step == 3:
+                batch["actions"] = np.full_like(batch["actions"], np.nan)
+            return batch
+
+    with pytest.raises(trainer.NonFiniteError, match="at step 3"):
+        trainer.train(cfg, source=PoisonedSource(cfg.base, 8, seed=0), params=tiny_params, progress=False)
+    exp_dir = checkpoints.experiment_dir(cfg.checkpoint_dir, cfg.name, cfg.exp_name)
+    assert checkpoints.saved_steps(exp_dir) == [2]
+    restored = params_io.restore_params(exp_dir / "2" / "params")
+    assert all(np.isfinite(np.asarray(x, np.float32)).all() for x in params_io.flatten(restored).values())
+
+
+def test_learning_rate_multipliers_scale_the_update(tiny_params):
+    """First update with a constant learning rate: each group's update = multiplier x the x1.0 rule."""
+    cfg = config_lib.get_config("priorvla_tiny")
+    trainable, _, groups = state_lib.split(cfg.model, tiny_params)
+    grads = {p: jax.random.normal(jax.random.key(i), x.shape) for i, (p, x) in enumerate(sorted(trainable.items()))}
+    multipliers = dict(cfg.optimizer.lr_multipliers)
+    assert multipliers == {"scene_queries": 2.0, "motor_queries": 4.0, "action_queries": 4.0, "trainable": 1.0}
+    tx = optimizer_lib.make_optimizer(cfg.optimizer, groups, learning_rate=1e-3)
+    ref_cfg = dataclasses.replace(cfg.optimizer, lr_multipliers=tuple((g, 1.0) for g in multipliers))
+    tx_ref = optimizer_lib.make_optimizer(ref_cfg, groups, learning_rate=1e-3)
+    first_update = lambda t: jax.jit(lambda g, p: t.update(g, t.init(p), p)[0])(grads, trainable)
+    updates, reference = first_update(tx), first_update(tx_ref)
+    for path in trainable:
+        want = multipliers[groups[path]] * np.asarray(reference[path])
+        np.testing.assert_allclose(np.asarray(updates[path]), want, rtol=1e-6, atol=0, err_msg=path)
+    assert any(np.any(np.asarray(reference[p])) for p in reference)
+
+
+def test_schedule_starts_at_peak_over_warmup_plus_one():
+    cfg = config_lib.OptimizerConfig(peak_lr=2.5e-5, decay_lr=2.5e-6, warmup_steps=1000, decay_steps=30000)
+    s = optimizer_lib.lr_schedule(cfg)
+    assert float(s(0)) == pytest.approx(2.5e-5 / 1001, rel=1e-6)
+    assert float(s(1000)) == pytest.approx(2.5e-5, rel=1e-6)
+    assert float(s(30000)) == pytest.approx(2.5e-6, rel=1e-5)
+    mid = (1000 + 30000) / 2  # cosine half-way between peak and end
+    assert float(s(mid)) == pytest.approx(2.5e-6 + (2.5e-5 - 2.5e-6) / 2, rel=1e-3)
+
+
+def test_frozen_parameters_get_no_optimiser_state(tiny_params):
+    cfg = config_lib.get_config("priorvla_tiny")
+    state, _ = trainer.init_state(cfg, tiny_params)
+    n_trainable = sum(x.size for x in state.trainable.values())
+    n_opt = sum(x.size for x in jax.tree.leaves(state.opt_state))
+    assert n_opt <= 2 * n_trainable + 16  # Adam's two moments over trainable leaves (+ counters), nothing else
+    assert param_labels.trainable_count(cfg.model, tiny_params) == n_trainable
+
+
+def test_tiny_model_overfits_one_fixed_batch(tmp_path, tiny_params):
+    cfg = tiny_config(
+        tmp_path,
+        num_train_steps=300,
+        ema_decay=None,
+        loader=dataclasses.replace(config_lib.get_config("priorvla_tiny").loader, global_batch_size=4),
+        optimizer=dataclasses.replace(
+            config_lib.get_config("priorvla_tiny").optimizer, peak_lr=3e-3, decay_lr=1e-4, warmup_steps=0, decay_steps=300
+        ),
+    )
+    src = sources.SyntheticSource(cfg.base, 4, seed=0, num_examples=4, fixed_batch=True, fixed_draws=True)
+    result = trainer.train(cfg, source=src, params=tiny_params, progress=False)
+    losses = [m["loss"] for m in result["metrics"]]
+    assert losses[0] / losses[-1] >= 10, (losses[0], losses[-1])
+
+
+def test_dry_run_full_size_priorvla(capsys):
+    import train as train_entry
+
+    train_entry.main(["train.py", "priorvla_robotwin_standard", "--dry-run"])
+    out = capsys.readouterr().out
+    line = next(l for l in out.splitlines() if l.startswith("params trainable: "))
+    trainable = int(line.split(": ")[1])
+    assert abs(trainable - 845.0e6) <= 0.01 * 845.0e6
+    assert "params total: 3783630640" in out
+    assert "scene_queries            scene_queries        2   float32" in out
+    assert "vlm                      frozen               -  bfloat16" in out
+
+
+def test_unknown_config_names_the_closest():
+    import train as train_entry
+
+    with pytest.raises(SystemExit, match="priorvla_tiny"):
+        train_entry.main(["train.py", "priorvla_tinny", "--dry-run"])
+
+
+def test_overrides_reach_the_config(capsys):
+    import train as train_entry
+
+    train_entry.main(["train.py", "priorvla_tiny", "--model.n-sq", "3", "--dry-run"])
+    assert "scene_queries            scene_queries        2   float32              96" in capsys.readouterr().out
