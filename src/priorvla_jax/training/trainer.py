@@ -107,7 +107,7 @@ def make_train_step(config: TrainConfig, model, tx: optax.GradientTransformation
             d = config.ema_decay
             ema = jax.tree.map(lambda old, new: d * old + (1 - d) * new, ema, trainable)
         new_state = dataclasses.replace(state, step=state.step + 1, trainable=trainable, opt_state=opt_state, ema=ema)
-        metrics = {"loss": loss, "grad_norm": optax.global_norm(grads), "lr": schedule(state.step)}
+        metrics = {"loss": loss, "grad_norm": optax.tree.norm(grads), "lr": schedule(state.step)}
         return new_state, metrics
 
     return train_step

@@ -1,0 +1,67 @@
+"""A 4-device CPU mesh (data x FSDP) and gradient accumulation against one device / one batch.
+
+Runs in a subprocess because the host-platform device count must be set before JAX starts."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+SCRIPT = textwrap.dedent(
+    """
+    import dataclasses, json, sys
+    import jax, numpy as np
+    from priorvla_jax.models import init_utils
+    from priorvla_jax.training import config as C, sources, trainer
+
+    out_dir = sys.argv[1]
+    assert jax.device_count() == 4, jax.devices()
+    base = C.get_config("priorvla_tiny")
+    # Adam's first step is ~ lr * sign(g): where an exact gradient is zero (e.g. SigLIP's key bias, softmax
+    # being shift-invariant) g is rounding noise and its sign differs between any two reduction orders.
+    # eps = 1e-3 keeps the real optimiser but makes the update a smooth function of the gradient.
+    base = dataclasses.replace(base, optimizer=dataclasses.replace(base.optimizer, eps=1e-3))
+    params = init_utils.nondegenerate(jax.jit(base.build_model().init)(jax.random.key(0)), seed=1)
+
+    def run(name, devices=None, **kw):
+        cfg = dataclasses.replace(base, exp_name=name, checkpoint_dir=out_dir, num_train_steps=2, log_interval=1,
+                                  save_interval=1000, **kw)
+        src = sources.SyntheticSource(cfg.base, cfg.loader.global_batch_size, seed=0, num_examples=16)
+        r = trainer.train(cfg, source=src, params=params, progress=False, devices=devices, fsdp_min_size=64)
+        state = r["state"]
+        specs = sorted({str(x.sharding.spec) for x in state.trainable.values()})
+        return {"losses": [m["loss"] for m in r["metrics"]], "grad_norms": [m["grad_norm"] for m in r["metrics"]],
+                "params": {p: np.asarray(x).tolist() for p, x in state.trainable.items()}, "specs": specs}
+
+    results = {
+        "one_device": run("one", devices=jax.devices()[:1]),
+        "mesh": run("mesh", fsdp_devices=2),
+        "accum": run("accum", devices=jax.devices()[:1], grad_accum_steps=2),
+    }
+    print(json.dumps(results))
+    """
+)
+
+
+def _rel(a, b):
+    a, b = __import__("numpy").asarray(a, float), __import__("numpy").asarray(b, float)
+    return float(abs(a - b).max() / max(abs(b).max(), 1e-12))
+
+
+def test_mesh_and_accumulation_match_one_device(tmp_path):
+    script = tmp_path / "run.py"
+    script.write_text(SCRIPT)
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run([sys.executable, str(script), str(tmp_path / "ckpt")], env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    results = json.loads(proc.stdout.strip().splitlines()[-1])
+    one, mesh, accum = results["one_device"], results["mesh"], results["accum"]
+    assert any("fsdp" in s for s in mesh["specs"]), mesh["specs"]  # parameters really are sharded
+    for other in (mesh, accum):
+        assert _rel(other["losses"], one["losses"]) <= 1e-5
+        assert _rel(other["grad_norms"], one["grad_norms"]) <= 1e-5
+        for path, x in one["params"].items():
+            assert _rel(other["params"][path], x) <= 1e-5, path
