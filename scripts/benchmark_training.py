@@ -1,0 +1,130 @@
+"""Benchmark: one training step of PriorVLA vs pi0.5 full fine-tuning, side by side in one process.
+
+    python scripts/benchmark_training.py                       # CPU: tiny configs, step-time ratio
+    python scripts/benchmark_training.py --memory-only --base-config robotwin_standard --batch 32
+                                                               # full size: compiled memory, no allocation
+
+Step time: both train steps compiled, then timed alternately (median of repeats) on the same synthetic
+batch. Memory: ahead-of-time compilation of the full-size step on abstract inputs (`jax.eval_shape`
+state, ShapeDtypeStruct batch; nothing is allocated) and XLA's memory analysis of the compiled program.
+A CPU compile only approximates GPU memory (different fusion, no GPU allocator): treat the figures as
+comparative.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from priorvla_jax.training import config as config_lib
+from priorvla_jax.training import sources
+from priorvla_jax.training import trainer
+
+
+def _configs(base_config: str, batch: int) -> dict[str, config_lib.TrainConfig]:
+    out = {}
+    for variant in ("pi05_full", "priorvla"):
+        cfg = config_lib.get_config(f"{variant}_{base_config}")
+        out[variant] = dataclasses.replace(cfg, loader=dataclasses.replace(cfg.loader, global_batch_size=batch))
+    return out
+
+
+def _step_and_state(cfg: config_lib.TrainConfig, params):
+    model = cfg.build_model()
+    state, tx = trainer.init_state(cfg, params)
+    return jax.jit(trainer.make_train_step(cfg, model, tx), donate_argnums=0), state
+
+
+def step_times(cfgs, batch: int, repeats: int) -> dict[str, list[float]]:
+    runs = {}
+    for name, cfg in cfgs.items():
+        params = jax.jit(cfg.build_model().init)(jax.random.key(0))
+        step, state = _step_and_state(cfg, params)
+        data = jax.tree.map(jnp.asarray, sources.SyntheticSource(cfg.base, batch, seed=0).batch_at(0))
+        state, metrics = step(state, data)  # compile + warm-up
+        jax.block_until_ready(metrics)
+        runs[name] = [step, state, data]
+    times = {name: [] for name in runs}
+    for _ in range(repeats):
+        for name, run in runs.items():
+            t0 = time.perf_counter()
+            run[1], metrics = run[0](run[1], run[2])
+            jax.block_until_ready(metrics)
+            times[name].append(time.perf_counter() - t0)
+    return times
+
+
+def compiled_memory(cfg: config_lib.TrainConfig, batch: int) -> dict[str, float]:
+    model = cfg.build_model()
+    state, tx = trainer.init_state(cfg, model.param_shapes())  # abstract
+    example = sources.SyntheticSource(
+        dataclasses.replace(cfg.base, image_resolution=(14, 14)), batch, seed=0, num_examples=1
+    ).batch_at(0)
+    h, w = cfg.base.image_resolution
+    spec = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), example)
+    spec["images"] = {k: jax.ShapeDtypeStruct((batch, h, w, 3), jnp.float32) for k in cfg.base.camera_keys}
+    spec["state"] = jax.ShapeDtypeStruct((batch, cfg.base.action_dim), jnp.float32)
+    spec["tokenized_prompt"] = jax.ShapeDtypeStruct((batch, cfg.base.max_token_len), jnp.int32)
+    spec["tokenized_prompt_mask"] = jax.ShapeDtypeStruct((batch, cfg.base.max_token_len), bool)
+    spec["actions"] = jax.ShapeDtypeStruct((batch, cfg.base.action_horizon, cfg.base.action_dim), jnp.float32)
+    spec["action_is_pad"] = jax.ShapeDtypeStruct((batch, cfg.base.action_horizon), bool)
+    compiled = jax.jit(trainer.make_train_step(cfg, model, tx), donate_argnums=0).lower(state, spec).compile()
+    m = compiled.memory_analysis()
+    gib = 2.0**30
+    return {
+        "arguments_gib": m.argument_size_in_bytes / gib,
+        "outputs_gib": m.output_size_in_bytes / gib,
+        "temp_gib": m.temp_size_in_bytes / gib,
+        "aliased_gib": m.alias_size_in_bytes / gib,
+        "peak_estimate_gib": (m.argument_size_in_bytes + m.output_size_in_bytes - m.alias_size_in_bytes + m.temp_size_in_bytes) / gib,
+    }
+
+
+def main(
+    base_config: str = "tiny",
+    batch: int = 8,
+    repeats: int = 10,
+    memory_only: bool = False,
+    json_out: str | None = None,
+) -> None:
+    """Args:
+    base_config: the config-name suffix shared by `pi05_full_<x>` and `priorvla_<x>` (tiny, robotwin_standard).
+    batch: global batch size (per device on one device).
+    repeats: timed steps per model after warm-up.
+    memory_only: skip timing; report compiled memory (use at full size).
+    json_out: also write the figures as JSON here.
+    """
+    cfgs = _configs(base_config, batch)
+    print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), configs *_{base_config}, batch {batch}")
+    result: dict = {"base_config": base_config, "batch": batch, "device": jax.devices()[0].device_kind}
+    if not memory_only:
+        times = step_times(cfgs, batch, repeats)
+        med = {k: statistics.median(v) for k, v in times.items()}
+        for k, v in med.items():
+            print(f"  {k:<10} train step {v * 1e3:9.2f} ms (median of {repeats})")
+        print(f"  ratio PriorVLA / pi0.5 full FT step time: {med['priorvla'] / med['pi05_full']:.3f}"
+              "  (paper: 5.6 h / 6.8 h = 0.82 on its GPUs)")
+        result["step_time_s"] = med
+        result["ratio"] = med["priorvla"] / med["pi05_full"]
+    else:
+        mem = {name: compiled_memory(cfg, batch) for name, cfg in cfgs.items()}
+        for name, m in mem.items():
+            print(f"  {name:<10} " + ", ".join(f"{k} {v:.2f}" for k, v in m.items()))
+        print(f"  ratio PriorVLA / pi0.5 full FT peak estimate: "
+              f"{mem['priorvla']['peak_estimate_gib'] / mem['pi05_full']['peak_estimate_gib']:.3f}")
+        result["memory_gib"] = mem
+    if json_out:
+        with open(json_out, "w") as f:
+            json.dump(result, f, indent=2)
+
+
+if __name__ == "__main__":
+    import tyro
+
+    tyro.cli(main)
