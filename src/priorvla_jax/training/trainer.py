@@ -184,7 +184,11 @@ def _prepare_exp_dir(config: TrainConfig, *, resume: bool, overwrite: bool) -> p
 def make_source(config: TrainConfig):
     from priorvla_jax.training.sources import LeRobotBatches
 
-    return LeRobotBatches(config.data, dataclasses.replace(config.loader, seed=config.seed))
+    # Each host loads its own slice of the global batch.
+    loader = dataclasses.replace(
+        config.loader, seed=config.seed, host_index=jax.process_index(), host_count=jax.process_count()
+    )
+    return LeRobotBatches(config.data, loader)
 
 
 def train(
