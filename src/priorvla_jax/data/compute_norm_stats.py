@@ -5,6 +5,7 @@ exactly as LeRobot's delta timestamps do, applies repack -> policy state/actions
 (vectorised over rows), and accumulates exact mean/std and histogram quantiles in two passes.
 Action stats are over every step of every chunk (padded steps included, as openpi computes them).
 
+    python -m priorvla_jax.data.compute_norm_stats --config priorvla_libero_spatial   # a training config's data
     python -m priorvla_jax.data.compute_norm_stats --root /data/libero --policy libero --action-horizon 10 \
         --repack observation/state=observation.state actions=action   # only if the keys differ from the default
 """
@@ -146,12 +147,22 @@ class Args:
         )
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """`--config <training config name>` computes the stats of that config's data (its dataset, episode
+    selection, policy, horizon and assets folder); otherwise the flags of `Args` describe the data."""
+    import sys
+
     import tyro
 
     logging.basicConfig(level=logging.INFO)
-    args = tyro.cli(Args)
-    print(compute_norm_stats(args.data_config()))
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--config"] or (argv and argv[0].startswith("--config=")):
+        name = argv[1] if argv[:1] == ["--config"] else argv[0].split("=", 1)[1]
+        from priorvla_jax.training.config import get_config
+
+        print(compute_norm_stats(get_config(name).data))
+        return
+    print(compute_norm_stats(tyro.cli(Args, args=argv).data_config()))
 
 
 if __name__ == "__main__":
