@@ -59,3 +59,19 @@ def random_observation(config, batch: int, seed: int, masked_camera: str | None 
 @pytest.fixture(scope="session")
 def make_observation():
     return random_observation
+
+
+@pytest.fixture(scope="session")
+def wire_dir(shared_dir) -> pathlib.Path:
+    """openpi-client's golden websocket frames (fixtures/openpi_wire)."""
+    path = shared_dir / "fixtures" / "openpi_wire"
+    if not (path / "decoded.npz").is_file():
+        pytest.fail(f"openpi wire fixtures not found: looked for {path / 'decoded.npz'}", pytrace=False)
+    return path
+
+
+@pytest.fixture(scope="session")
+def decoded(wire_dir):
+    """Every leaf of the golden frames, flattened with '/'."""
+    with np.load(wire_dir / "decoded.npz") as f:
+        return {k: f[k] for k in f.files}

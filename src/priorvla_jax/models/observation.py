@@ -31,27 +31,22 @@ class Observation:
     def from_batch(cls, batch: Mapping) -> Observation:
         """From a data-loader batch (`images`, `image_masks`, `state`, `tokenized_prompt`,
         `tokenized_prompt_mask`; `actions` / `action_is_pad` are ignored)."""
-        for key in ("images", "image_masks", "tokenized_prompt", "tokenized_prompt_mask"):
-            if key not in batch:
-                raise KeyError(f"batch is missing {key!r}; got keys {sorted(batch)}")
-        return cls(
-            images=dict(batch["images"]),
-            image_masks=dict(batch["image_masks"]),
-            tokenized_prompt=batch["tokenized_prompt"],
-            tokenized_prompt_mask=batch["tokenized_prompt_mask"],
-            state=batch.get("state"),
-        )
+        return cls._from_mapping(batch, image_key="images", mask_key="image_masks")
 
     @classmethod
     def from_dict(cls, data: Mapping) -> Observation:
         """From `{"image": {...}, "image_mask": {...}, "tokenized_prompt": ..., "tokenized_prompt_mask": ...,
         "state": ...}` (openpi's key names)."""
-        for key in ("image", "image_mask", "tokenized_prompt", "tokenized_prompt_mask"):
+        return cls._from_mapping(data, image_key="image", mask_key="image_mask")
+
+    @classmethod
+    def _from_mapping(cls, data: Mapping, *, image_key: str, mask_key: str) -> Observation:
+        for key in (image_key, mask_key, "tokenized_prompt", "tokenized_prompt_mask"):
             if key not in data:
                 raise KeyError(f"observation is missing {key!r}; got keys {sorted(data)}")
         return cls(
-            images=dict(data["image"]),
-            image_masks=dict(data["image_mask"]),
+            images=dict(data[image_key]),
+            image_masks=dict(data[mask_key]),
             tokenized_prompt=data["tokenized_prompt"],
             tokenized_prompt_mask=data["tokenized_prompt_mask"],
             state=data.get("state"),
