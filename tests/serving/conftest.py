@@ -171,14 +171,6 @@ class Client:
 
 
 @pytest.fixture(scope="session")
-def wire_dir(shared_dir) -> pathlib.Path:
-    path = shared_dir / "fixtures" / "openpi_wire"
-    if not (path / "decoded.npz").is_file():
-        pytest.fail(f"openpi wire fixtures not found at {path} (decoded.npz missing)", pytrace=False)
-    return path
-
-
-@pytest.fixture(scope="session")
 def golden(wire_dir) -> dict[str, bytes]:
     """{name: frame bytes} of every golden request, plus reply_actions and metadata."""
     names = sorted(p.stem for p in wire_dir.glob("request_*.msgpack"))
@@ -187,9 +179,8 @@ def golden(wire_dir) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="session")
-def decoded_golden(wire_dir):
-    with np.load(wire_dir / "decoded.npz") as f:
-        return {k: f[k] for k in f.files}
+def decoded_golden(decoded):
+    return decoded
 
 
 @pytest.fixture(scope="session")
