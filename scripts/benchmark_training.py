@@ -112,6 +112,10 @@ def main(
               "  (paper: 5.6 h / 6.8 h = 0.82 on its GPUs)")
         result["step_time_s"] = med
         result["ratio"] = med["priorvla"] / med["pi05_full"]
+        stats = jax.devices()[0].memory_stats() or {}
+        if "peak_bytes_in_use" in stats:  # GPUs: the allocator's peak over both models' runs
+            result["device_peak_gib"] = stats["peak_bytes_in_use"] / 2.0**30
+            print(f"  device peak memory (both models in one process): {result['device_peak_gib']:.2f} GiB")
     else:
         mem = {name: compiled_memory(cfg, batch) for name, cfg in cfgs.items()}
         for name, m in mem.items():
