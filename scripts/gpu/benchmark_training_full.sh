@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # For a session lent a GPU (the device tool): full-size train steps of PriorVLA vs pi0.5 full fine-tuning
-# (random bf16/f32 weights as the configs store them, a synthetic batch), one model per process so each
-# allocator peak is its own, plus the ahead-of-time memory analysis on the GPU compiler. Run from the root:
+# (random weights stored as the configs store them, a synthetic batch), timed alternately in one process
+# (the reported device peak covers both), plus the ahead-of-time memory analysis on the GPU compiler, one
+# program per model. Run from the repo root:
 #
 #   run(command="bash scripts/gpu/benchmark_training_full.sh", timeout_s=570)
 #
