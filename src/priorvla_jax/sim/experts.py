@@ -1,0 +1,198 @@
+"""ACT-style scripted experts for TransferCube and Insertion.
+
+An expert is planned per episode in two passes, as in ACT's data collection:
+1. end-effector pass: the same scene (gym-aloha's mocap variant) is driven by piecewise-linear waypoints
+   of the two grippers' poses; the arms follow the mocap bodies through weld constraints. No rendering.
+2. the joint positions the arms reached (plus the commanded grippers) become the joint-space action
+   trajectory [T, 14], replayed in the joint-controlled env that is recorded.
+The waypoint timings are ACT's compressed to fit gym-aloha's 300-step (6 s) episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from priorvla_jax.sim import env as env_lib
+from priorvla_jax.sim import scenes
+
+# Mocap start poses = the grippers' poses at START_ARM_POSE (gym-aloha's end-effector task).
+_INIT_LEFT = (np.array([-0.31718881, 0.5, 0.29525084]), np.array([1.0, 0, 0, 0]))
+_INIT_RIGHT = (np.array([0.31718881, 0.49999888, 0.29525084]), np.array([1.0, 0, 0, 0]))
+# MuJoCo 3 weld constraints apply little torque by default (torquescale); without raising it the mocap
+# cannot hold the wrist's roll and the grippers arrive rotated.
+WELD_TORQUE_SCALE = 5.0
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of wxyz quaternions."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def axis_angle_quat(axis, degrees: float) -> np.ndarray:
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    half = np.deg2rad(degrees) / 2
+    return np.concatenate([[np.cos(half)], np.sin(half) * axis])
+
+
+@dataclasses.dataclass(frozen=True)
+class Waypoint:
+    t: int
+    xyz: np.ndarray
+    quat: np.ndarray
+    gripper: float  # normalised: 0 closed, 1 open
+
+
+def interpolate(waypoints: list[Waypoint], t: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Pose at step t: linear between the surrounding waypoints (quaternion lerp, renormalised)."""
+    if t <= waypoints[0].t:
+        w = waypoints[0]
+        return w.xyz, w.quat, w.gripper
+    for a, b in zip(waypoints, waypoints[1:]):
+        if a.t <= t <= b.t:
+            f = (t - a.t) / (b.t - a.t)
+            q = (1 - f) * a.quat + f * b.quat
+            return (1 - f) * a.xyz + f * b.xyz, q / np.linalg.norm(q), (1 - f) * a.gripper + f * b.gripper
+    w = waypoints[-1]
+    return w.xyz, w.quat, w.gripper
+
+
+def _wp(t, xyz, quat, g):
+    return Waypoint(int(t), np.asarray(xyz, float), np.asarray(quat, float), float(g))
+
+
+def transfer_cube_waypoints(box_xyz: np.ndarray, table_dz: float, horizon: int) -> tuple[list, list]:
+    """Right gripper picks the cube, lifts it to the meeting point; the left takes it over."""
+    s = horizon / 300  # timings are for 300 steps
+    meet = np.array([0.0, 0.5, 0.25 + table_dz])
+    pick_q = quat_mul(_INIT_RIGHT[1], axis_angle_quat([0, 1, 0], -60))
+    meet_left_q = axis_angle_quat([1, 0, 0], 90)
+    left = [
+        _wp(0, *_INIT_LEFT, 0),
+        _wp(75 * s, meet + [-0.1, 0, -0.02], meet_left_q, 1),  # approach the meeting point
+        _wp(175 * s, meet + [0.02, 0, -0.02], meet_left_q, 1),  # move in
+        _wp(205 * s, meet + [0.02, 0, -0.02], meet_left_q, 0),  # close
+        _wp(240 * s, meet + [-0.1, 0, -0.02], meet_left_q, 0),  # pull left
+        _wp(300 * s, meet + [-0.1, 0, -0.02], meet_left_q, 0),
+    ]
+    right = [
+        _wp(0, *_INIT_RIGHT, 0),
+        _wp(60 * s, box_xyz + [0, 0, 0.08], pick_q, 1),  # above the cube
+        _wp(90 * s, box_xyz + [0, 0, -0.015], pick_q, 1),  # down
+        _wp(115 * s, box_xyz + [0, 0, -0.015], pick_q, 0),  # close
+        _wp(140 * s, meet + [0.05, 0, 0], pick_q, 0),  # to the meeting point
+        _wp(160 * s, meet, pick_q, 0),
+        _wp(205 * s, meet, pick_q, 0),
+        _wp(225 * s, meet, pick_q, 1),  # open once the left holds it
+        _wp(255 * s, meet + [0.1, 0, 0], pick_q, 1),  # move away
+        _wp(300 * s, meet + [0.1, 0, 0], pick_q, 1),
+    ]
+    return left, right
+
+
+# Final gripper x offsets from the meeting point. ACT's 0.05 puts the peg tip exactly at the pin's end
+# (peg half-length 0.06 + pin half-length 0.04 = 0.1 apart), so any grasp offset missed it; 0.035 goes
+# 3 cm deeper.
+_INSERT_X = 0.035
+
+
+def insertion_waypoints(peg_xyz: np.ndarray, socket_xyz: np.ndarray, table_dz: float, horizon: int) -> tuple[list, list]:
+    """Left picks the socket, right picks the peg; they meet and the peg goes into the socket."""
+    s = horizon / 300
+    meet = np.array([0.0, 0.5, 0.15 + table_dz])
+    lift_right = 0.00715
+    left_q = quat_mul(_INIT_LEFT[1], axis_angle_quat([0, 1, 0], 60))
+    right_q = quat_mul(_INIT_RIGHT[1], axis_angle_quat([0, 1, 0], -60))
+    left = [
+        _wp(0, *_INIT_LEFT, 0),
+        _wp(85 * s, socket_xyz + [0, 0, 0.08], left_q, 1),
+        _wp(120 * s, socket_xyz + [0, 0, -0.03], left_q, 1),
+        _wp(150 * s, socket_xyz + [0, 0, -0.03], left_q, 0),
+        _wp(200 * s, meet + [-0.1, 0, 0], left_q, 0),
+        _wp(250 * s, meet + [-_INSERT_X, 0, 0], left_q, 0),
+        _wp(300 * s, meet + [-_INSERT_X, 0, 0], left_q, 0),
+    ]
+    right = [
+        _wp(0, *_INIT_RIGHT, 0),
+        _wp(85 * s, peg_xyz + [0, 0, 0.08], right_q, 1),
+        _wp(120 * s, peg_xyz + [0, 0, -0.03], right_q, 1),
+        _wp(150 * s, peg_xyz + [0, 0, -0.03], right_q, 0),
+        _wp(200 * s, meet + [0.1, 0, lift_right], right_q, 0),
+        _wp(250 * s, meet + [_INSERT_X, 0, lift_right], right_q, 0),
+        _wp(300 * s, meet + [_INSERT_X, 0, lift_right], right_q, 0),
+    ]
+    return left, right
+
+
+def plan(task: str, seed: int, scene: scenes.SceneSample, horizon: int = env_lib.MAX_STEPS) -> np.ndarray:
+    """Joint-space action trajectory [horizon, 14] for episode `seed` of `task` in `scene`.
+
+    Runs the end-effector pass (physics only) in the same scene as the joint env: same object poses, table
+    height and distractors.
+    """
+    seed = env_lib.check_seed(seed)
+    model = scenes.build_model(task, "ee", scene)
+    model.eq_data[:, 10] = WELD_TORQUE_SCALE
+    data = mujoco.MjData(model)
+    poses = env_lib.place_objects(env_lib.sample_object_poses(task, seed), scene.table_dz)
+    data.qpos[:16] = env_lib.START_ARM_POSE
+    data.qpos[16:] = poses.ravel()
+    data.mocap_pos[0], data.mocap_quat[0] = _INIT_LEFT
+    data.mocap_pos[1], data.mocap_quat[1] = _INIT_RIGHT
+    closed = env_lib.GRIPPER_POSITION_RANGE[0]
+    data.ctrl[:] = [closed, -closed, closed, -closed]
+    mujoco.mj_forward(model, data)
+    if task == "transfer_cube":
+        left, right = transfer_cube_waypoints(poses[0, :3], scene.table_dz, horizon)
+    else:
+        left, right = insertion_waypoints(poses[0, :3], poses[1, :3], scene.table_dz, horizon)
+    n_sub = int(round(env_lib.CONTROL_DT / model.opt.timestep))
+    actions = np.zeros((horizon, 14), np.float32)
+    for t in range(horizon):
+        (lx, lq, lg), (rx, rq, rg) = interpolate(left, t), interpolate(right, t)
+        data.mocap_pos[0], data.mocap_quat[0] = lx, lq
+        data.mocap_pos[1], data.mocap_quat[1] = rx, rq
+        lc, rc = env_lib.unnormalize_gripper(lg), env_lib.unnormalize_gripper(rg)
+        data.ctrl[:] = [lc, -lc, rc, -rc]
+        mujoco.mj_step(model, data, nstep=n_sub)
+        # The joints reached this step become the joint command; grippers are the commanded ones.
+        actions[t] = np.concatenate([data.qpos[:6], [lg], data.qpos[8:14], [rg]])
+    return actions
+
+
+@dataclasses.dataclass
+class Episode:
+    """One recorded episode. Per step t: the request seen before acting and the action taken."""
+
+    seed: int
+    states: np.ndarray  # [T, 14] float32
+    actions: np.ndarray  # [T, 14] float32
+    images: dict[str, np.ndarray]  # cam -> [T, 3, H, W] uint8
+    prompt: str
+    success: bool
+    max_reward: int
+
+
+def run_expert(env: env_lib.AlohaSimEnv, seed: int, *, stop_on_success: bool = False) -> Episode:
+    """Plan and replay the expert in `env` for episode `seed`, recording every request and action."""
+    obs = env.reset(seed)
+    actions = plan(env.config.task, seed, env.scene, env.config.max_steps)
+    states, images, taken = [], {c: [] for c in env.config.cameras}, []
+    success = False
+    for a in actions:
+        states.append(obs["state"])
+        for c, img in obs["images"].items():
+            images[c].append(img)
+        taken.append(a)
+        res = env.step(a)
+        obs, success = res.observation, success or res.success
+        if (stop_on_success and success) or env.t >= env.config.max_steps:
+            break
+    return Episode(seed=int(seed), states=np.stack(states), actions=np.stack(taken),
+                   images={c: np.stack(v) for c, v in images.items()}, prompt=env.config.task_prompt,
+                   success=success, max_reward=env.max_reward)

@@ -1,0 +1,105 @@
+"""Seeding, request format, input checks and the disjointness of the Hard pools."""
+
+import numpy as np
+import pytest
+
+from priorvla_jax.sim import env as env_lib
+from priorvla_jax.sim import scenes
+
+
+@pytest.mark.parametrize("mode", ["easy", "hard"])
+def test_same_seed_same_frame_and_poses_different_seeds_differ(make_env, mode):
+    env = make_env(mode=mode)
+    a = env.reset(7)
+    poses_a = env.object_poses()
+    b = env.reset(8)
+    poses_b = env.object_poses()
+    a2 = env.reset(7)
+    np.testing.assert_array_equal(env.object_poses(), poses_a)
+    for cam in env_lib.CAMERAS:
+        np.testing.assert_array_equal(a2["images"][cam], a["images"][cam])
+    np.testing.assert_array_equal(a2["state"], a["state"])
+    assert not np.allclose(poses_a, poses_b)
+    assert not np.array_equal(a["images"]["cam_high"], b["images"]["cam_high"])
+    # A fresh env (another process's view) gives the same episode too: nothing depends on global state.
+    np.testing.assert_array_equal(make_env(mode=mode).reset(7)["images"]["cam_high"], a["images"]["cam_high"])
+
+
+def test_request_matches_aloha_policy(make_env):
+    from policies import aloha
+
+    env = make_env(cameras=("cam_high", "cam_left_wrist"))
+    req = env.reset(0)
+    assert req["state"].shape == (14,) and req["state"].dtype == np.float32
+    assert set(req["images"]) == {"cam_high", "cam_left_wrist"}
+    assert all(v.shape == (3, 64, 64) and v.dtype == np.uint8 for v in req["images"].values())
+    assert req["prompt"] == "Transfer the cube."
+    sample = aloha.make_policy(adapt_to_pi=False).inputs(req)
+    assert sample["image_masks"]["base_0_rgb"] and not sample["image_masks"]["right_wrist_0_rgb"]
+    res = env.step(req["state"])
+    assert res.reward == 0 and not res.success and not res.done and env.t == 1
+
+
+def test_episode_cap_and_bad_inputs(make_env):
+    env = make_env(cameras=())
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step(np.zeros(14))
+    with pytest.raises(ValueError, match="explicit integer seed"):
+        env.reset(None)
+    env.reset(1)
+    with pytest.raises(ValueError, match=r"\[14\]"):
+        env.step(np.zeros(7))
+    with pytest.raises(ValueError, match="cameras"):
+        env_lib.SimConfig(cameras=("cam_low",))
+    with pytest.raises(ValueError, match="task"):
+        env_lib.SimConfig(task="stack")
+    with pytest.raises(ValueError, match="mode"):
+        scenes.SceneConfig(mode="medium")
+    assert env_lib.SimConfig().max_steps == 300 and env_lib.CONTROL_DT == 0.02
+
+
+def test_train_and_eval_pools_are_disjoint():
+    for pools in (scenes.TEXTURES, scenes.COLOUR_SETS, scenes.LIGHTS):
+        assert not set(pools["train"]) & set(pools["eval"])
+    # Distractor pools do not even share a geom type.
+    types = {p: {kind for kind, _ in scenes.DISTRACTOR_SHAPES[p]} for p in ("train", "eval")}
+    assert not types["train"] & types["eval"]
+    # Colours within colour sets are not reused across pools either.
+    flat = {p: {c for s in scenes.COLOUR_SETS[p] for c in s} for p in ("train", "eval")}
+    assert not flat["train"] & flat["eval"]
+
+
+def test_hard_scene_sampling_rules():
+    """1-5 distractors clear of the objects, |table dz| <= 3 cm, draws from the chosen pool only, a
+    pure function of the seed; stat.extent / center as in the stock scene."""
+    for pool in ("train", "eval"):
+        cfg = scenes.SceneConfig(mode="hard", pool=pool)
+        seen_counts = set()
+        for seed in range(40):
+            poses = env_lib.sample_object_poses("insertion", seed)
+            s = scenes.sample_scene(cfg, seed, poses[:, :2])
+            assert s == scenes.sample_scene(cfg, seed, poses[:, :2])
+            assert 1 <= len(s.distractors) <= 5 and abs(s.table_dz) <= 0.03
+            seen_counts.add(len(s.distractors))
+            assert s.texture in scenes.TEXTURES[pool] and s.colour_set in scenes.COLOUR_SETS[pool]
+            assert s.light in scenes.LIGHTS[pool]
+            for d in s.distractors:
+                assert d.shape in scenes.DISTRACTOR_SHAPES[pool]
+                assert np.min(np.linalg.norm(poses[:, :2] - np.array(d.pos[:2]), axis=1)) >= 0.12
+        assert len(seen_counts) >= 3
+    stock = scenes.build_model("transfer_cube", "joint", scenes.SceneSample(mode="easy", pool="train"))
+    cfg = scenes.SceneConfig(mode="hard")
+    hard = scenes.build_model("transfer_cube", "joint", scenes.sample_scene(cfg, 3, np.zeros((1, 2))))
+    assert hard.stat.extent == stock.stat.extent and np.array_equal(hard.stat.center, stock.stat.center)
+    assert hard.ngeom > stock.ngeom  # distractors
+
+
+def test_hard_table_height_moves_objects(make_env):
+    easy, hard = make_env(cameras=()), make_env(mode="hard", cameras=())
+    for seed in (0, 1, 2):
+        easy.reset(seed)
+        hard.reset(seed)
+        dz = hard.scene.table_dz
+        np.testing.assert_allclose(hard.object_poses()[:, 2] - easy.object_poses()[:, 2], dz)
+        np.testing.assert_allclose(hard.object_poses()[:, :2], easy.object_poses()[:, :2])
+        assert hard.model.body("table").pos[2] == pytest.approx(dz)
