@@ -1,0 +1,346 @@
+"""Closed-loop evaluation of a served policy in the simulated ALOHA tasks, over openpi's websocket protocol.
+
+Any server speaking the protocol works (ours, openpi's): the client connects, reads the metadata frame, then
+per query sends an `aloha` request from `AlohaSimEnv` and gets `{"actions": [H, 14], ...}` back. It executes
+the first `execute_steps` (k) actions of each chunk, then queries again (the paper executes 15 of 50).
+
+Episodes are (task, mode, seed): every seed of `seeds` runs in every scene mode (easy; hard with the `eval`
+appearance pool) for every task. The output folder holds
+  episodes.jsonl      one line per finished episode, appended as it finishes (the run is resumable: finished
+                      (task, mode, seed) episodes are not rerun)
+  settings.json       the settings that define the episodes; a rerun with other settings is refused
+  results.json        per episode and per task x mode: n, successes, rate, 95% Wilson score interval
+  success_rates.png   bar plot of the rates with the Wilson intervals as error bars
+  videos/             optional rollout videos (mp4, needs `imageio-ffmpeg`)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import math
+import pathlib
+import time
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from priorvla_jax.sim import env as env_lib
+from priorvla_jax.sim import scenes
+
+Z_95 = 1.959963984540054  # standard normal quantile at 0.975
+MODES = ("easy", "hard")
+EPISODES_FILE = "episodes.jsonl"
+SETTINGS_FILE = "settings.json"
+RESULTS_FILE = "results.json"
+PLOT_FILE = "success_rates.png"
+VIDEO_FPS = int(round(1 / env_lib.CONTROL_DT))
+
+
+class EvaluationError(RuntimeError):
+    """An episode could not be evaluated (server error frame, bad reply, lost connection)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Attributes:
+    host: the policy server's host (default 127.0.0.1) or, with port None, a full ws:// URI.
+    port: the policy server's port.
+    api_key: sent as `Authorization: Api-Key ...` when set.
+    out_dir: where results, the resume log, the plot and videos go.
+    tasks: any of "transfer_cube", "insertion".
+    modes: any of "easy", "hard"; Hard draws from `hard_pool` (the held-out "eval" pool by default).
+    seeds: episode seeds, run in every task x mode.
+    execute_steps: k, actions executed from each returned chunk before querying again.
+    max_steps: episode cap (gym-aloha: 300 steps = 6 s at 50 Hz).
+    height: image height of every camera sent to the policy.
+    width: image width of every camera sent to the policy.
+    cameras: which of cam_high, cam_left_wrist, cam_right_wrist to send.
+    hard_pool: appearance pool of Hard ("eval": held out from the train-pool demos).
+    prompt: task prompt; None = the task's default.
+    save_videos: write one mp4 per episode (of `video_camera`); needs imageio-ffmpeg.
+    video_camera: the camera recorded in the videos.
+    connect_timeout: seconds to wait for the server to accept connections.
+    """
+
+    host: str = "127.0.0.1"
+    port: int | None = 8000
+    api_key: str | None = None
+    out_dir: str = "eval_results"
+    tasks: tuple[str, ...] = scenes.TASKS
+    modes: tuple[str, ...] = MODES
+    seeds: tuple[int, ...] = tuple(range(10_000, 10_050))
+    execute_steps: int = 15
+    max_steps: int = env_lib.MAX_STEPS
+    height: int = 224
+    width: int = 224
+    cameras: tuple[str, ...] = tuple(env_lib.CAMERAS)
+    hard_pool: scenes.Pool = "eval"
+    prompt: str | None = None
+    save_videos: bool = False
+    video_camera: str = "cam_high"
+    connect_timeout: float = 300.0
+
+    def __post_init__(self):
+        bad_tasks = [t for t in self.tasks if t not in scenes.TASKS]
+        if not self.tasks or bad_tasks or len(set(self.tasks)) != len(self.tasks):
+            raise ValueError(f"EvalConfig.tasks must be distinct names from {scenes.TASKS}, got {self.tasks}")
+        bad_modes = [m for m in self.modes if m not in MODES]
+        if not self.modes or bad_modes or len(set(self.modes)) != len(self.modes):
+            raise ValueError(f"EvalConfig.modes must be distinct names from {MODES}, got {self.modes}")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"EvalConfig.seeds must be a non-empty list of distinct seeds, got {self.seeds}")
+        for s in self.seeds:
+            env_lib.check_seed(s)
+        if self.execute_steps < 1:
+            raise ValueError(f"EvalConfig.execute_steps must be positive, got {self.execute_steps}")
+        if self.save_videos and self.video_camera not in self.cameras:
+            raise ValueError(f"EvalConfig.video_camera {self.video_camera!r} is not among the cameras {self.cameras}")
+        self.sim_config("easy", self.tasks[0])  # validates cameras, image size, max_steps, pool
+
+    def sim_config(self, mode: str, task: str) -> env_lib.SimConfig:
+        return env_lib.SimConfig(task=task, cameras=tuple(self.cameras), height=self.height, width=self.width,
+                                 scene=scenes.SceneConfig(mode=mode, pool=self.hard_pool), max_steps=self.max_steps,
+                                 prompt=self.prompt)
+
+    def settings(self) -> dict[str, Any]:
+        """What defines an episode's outcome (besides the policy); must match on resume."""
+        return {"execute_steps": self.execute_steps, "max_steps": self.max_steps, "height": self.height,
+                "width": self.width, "cameras": list(self.cameras), "hard_pool": self.hard_pool, "prompt": self.prompt}
+
+    def episodes(self) -> list[tuple[str, str, int]]:
+        return [(t, m, int(s)) for t in self.tasks for m in self.modes for s in self.seeds]
+
+
+# --- statistics ---
+def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (95% by default)."""
+    if n < 1 or not 0 <= successes <= n:
+        raise ValueError(f"Wilson interval needs n >= 1 and 0 <= successes <= n, got {successes}/{n}")
+    p = successes / n
+    denom = 1 + z * z / n
+    center = (p + z * z / (2 * n)) / denom
+    half = z / denom * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    # The ends at 0/n and n/n are exactly 0 and 1 (the formula gives them up to rounding).
+    low = 0.0 if successes == 0 else max(0.0, center - half)
+    high = 1.0 if successes == n else min(1.0, center + half)
+    return low, high
+
+
+def summarize(records: Iterable[dict], tasks: Iterable[str], modes: Iterable[str]) -> list[dict]:
+    """Per task x mode (in the given order): n, successes, rate, Wilson low / high."""
+    records = list(records)
+    out = []
+    for task in tasks:
+        for mode in modes:
+            group = [r for r in records if r["task"] == task and r["mode"] == mode]
+            if not group:
+                continue
+            n, k = len(group), sum(bool(r["success"]) for r in group)
+            low, high = wilson_interval(k, n)
+            out.append({"task": task, "mode": mode, "n": n, "successes": k, "rate": k / n,
+                        "wilson_low": low, "wilson_high": high})
+    return out
+
+
+# --- one episode ---
+def episode_name(task: str, mode: str, seed: int) -> str:
+    return f"{task}/{mode}/seed {seed}"
+
+
+def check_actions(reply: Any, k: int, name: str) -> np.ndarray:
+    """The first k actions [k, 14] of a reply, or an EvaluationError naming the episode."""
+    if not isinstance(reply, dict) or "actions" not in reply:
+        keys = sorted(reply) if isinstance(reply, dict) else type(reply).__name__
+        raise EvaluationError(f"episode {name}: reply has no 'actions' (got {keys})")
+    actions = np.asarray(reply["actions"])
+    if actions.ndim != 2 or actions.shape[1] != 14:
+        raise EvaluationError(f"episode {name}: expected actions [H, 14], got shape {actions.shape}")
+    if actions.shape[0] < k:
+        raise EvaluationError(f"episode {name}: the server returned {actions.shape[0]} actions per chunk, "
+                              f"fewer than execute_steps={k}")
+    actions = actions[:k].astype(np.float64)
+    if not np.all(np.isfinite(actions)):
+        raise EvaluationError(f"episode {name}: the server returned non-finite actions")
+    return actions
+
+
+def _frame(obs: dict, camera: str | None) -> np.ndarray | None:
+    return None if camera is None else np.ascontiguousarray(obs["images"][camera].transpose(1, 2, 0))
+
+
+def run_episode(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], task: str, mode: str, seed: int,
+                k: int, video_camera: str | None = None) -> tuple[dict, list[np.ndarray]]:
+    """Runs one closed-loop episode: query, execute k actions, repeat until success or the step cap.
+    Returns the episode record and (if video_camera) the frames [H, W, 3] of every step."""
+    name = episode_name(task, mode, seed)
+    obs = env.reset(seed)
+    frames = [] if video_camera is None else [_frame(obs, video_camera)]
+    queries, t0 = 0, time.perf_counter()
+    while True:
+        try:
+            reply = infer(obs)
+        except Exception as err:  # ServerError (text frame), closed connection, ...
+            raise EvaluationError(f"episode {name}: query {queries + 1} failed: {err}") from err
+        queries += 1
+        for action in check_actions(reply, k, name):
+            result = env.step(action)
+            obs = result.observation
+            if video_camera is not None:
+                frames.append(_frame(obs, video_camera))
+            if result.done:
+                record = {"task": task, "mode": mode, "seed": seed, "success": bool(result.success),
+                          "steps": env.t, "max_reward": int(env.max_reward), "queries": queries,
+                          "wall_s": round(time.perf_counter() - t0, 3)}
+                return record, frames
+
+
+# --- resume log ---
+def load_records(out_dir: pathlib.Path) -> dict[tuple[str, str, int], dict]:
+    """Finished episodes by (task, mode, seed). A truncated last line (a killed run) is ignored."""
+    path = out_dir / EPISODES_FILE
+    records = {}
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                r = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            records[(r["task"], r["mode"], int(r["seed"]))] = r
+    return records
+
+
+def append_record(out_dir: pathlib.Path, record: dict) -> None:
+    path = out_dir / EPISODES_FILE
+    # A line cut short by a killed run is dropped by load_records; start on a fresh line after it.
+    prefix = "\n" if path.is_file() and path.stat().st_size and not path.read_bytes().endswith(b"\n") else ""
+    with open(path, "a") as f:
+        f.write(prefix + json.dumps(record) + "\n")
+        f.flush()
+
+
+def check_settings(out_dir: pathlib.Path, settings: dict) -> None:
+    path = out_dir / SETTINGS_FILE
+    if path.is_file() and json.loads(path.read_text()) != settings:
+        raise ValueError(f"{out_dir} holds episodes run with other settings {path.read_text()}, not {settings}; "
+                         "use another out_dir or delete it")
+    path.write_text(json.dumps(settings, indent=1))
+
+
+# --- videos ---
+def video_support() -> str | None:
+    """None if mp4 videos can be written, else why not."""
+    if importlib.util.find_spec("imageio") is None or importlib.util.find_spec("imageio_ffmpeg") is None:
+        return "rollout videos need `imageio` and `imageio-ffmpeg` (pip install imageio imageio-ffmpeg)"
+    return None
+
+
+def write_video(path: pathlib.Path, frames: list[np.ndarray]) -> None:
+    import imageio.v2 as imageio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with imageio.get_writer(path, fps=VIDEO_FPS, codec="libx264", macro_block_size=16) as writer:
+        for frame in frames:
+            writer.append_data(frame)
+
+
+# --- plot ---
+_COLOURS = {"easy": (70, 130, 180), "hard": (205, 92, 92)}
+
+
+def plot_success_rates(summary: list[dict], path: pathlib.Path, title: str = "Success rate (95% Wilson interval)") -> None:
+    """Bar plot with PIL: one bar per task x mode, Wilson intervals as error bars, labelled."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    font = ImageFont.load_default()
+    bar_w, gap, left, right, top, bottom, plot_h = 70, 30, 60, 20, 40, 60, 300
+    width = max(360, left + right + len(summary) * (bar_w + gap) + gap)
+    img = Image.new("RGB", (width, top + plot_h + bottom), "white")
+    draw = ImageDraw.Draw(img)
+    y_of = lambda v: top + plot_h - v * plot_h  # noqa: E731
+    draw.text((left, 12), title, fill="black", font=font)
+    for tick in np.linspace(0, 1, 6):
+        y = y_of(tick)
+        draw.line([(left - 4, y), (width - right, y)], fill=(220, 220, 220) if tick > 0 else "black")
+        draw.text((8, y - 6), f"{tick:.0%}", fill="black", font=font)
+    draw.line([(left, top), (left, top + plot_h)], fill="black")
+    for i, row in enumerate(summary):
+        x0 = left + gap + i * (bar_w + gap)
+        xc = x0 + bar_w / 2
+        draw.rectangle([x0, y_of(row["rate"]), x0 + bar_w, y_of(0)], fill=_COLOURS.get(row["mode"], (120, 120, 120)))
+        lo, hi = y_of(row["wilson_low"]), y_of(row["wilson_high"])
+        draw.line([(xc, lo), (xc, hi)], fill="black", width=2)
+        for y in (lo, hi):
+            draw.line([(xc - 8, y), (xc + 8, y)], fill="black", width=2)
+        draw.text((x0, hi - 14), f"{row['rate']:.0%} ({row['successes']}/{row['n']})", fill="black", font=font)
+        draw.text((x0, top + plot_h + 6), row["task"], fill="black", font=font)
+        draw.text((x0, top + plot_h + 20), row["mode"], fill="black", font=font)
+    img.save(path)
+
+
+# --- the whole evaluation ---
+def write_results(config: EvalConfig, records: dict, out_dir: pathlib.Path, metadata: Any = None) -> dict:
+    episodes = [records[key] for key in config.episodes() if key in records]
+    summary = summarize(episodes, config.tasks, config.modes)
+    results = {"settings": config.settings(), "seeds": list(config.seeds), "server_metadata": metadata,
+               "summary": summary, "episodes": episodes}
+    tmp = out_dir / (RESULTS_FILE + ".tmp")
+    tmp.write_text(json.dumps(results, indent=1, default=str))
+    tmp.replace(out_dir / RESULTS_FILE)
+    if summary:
+        plot_success_rates(summary, out_dir / PLOT_FILE)
+    return results
+
+
+def _connect(config: EvalConfig):
+    from priorvla_jax.serving.client import WebsocketClient
+
+    try:
+        return WebsocketClient(config.host, config.port, api_key=config.api_key,
+                               connect_timeout=config.connect_timeout)
+    except Exception as err:
+        where = config.host if config.port is None else f"{config.host}:{config.port}"
+        raise EvaluationError(f"cannot connect to the policy server at {where}: {err}") from err
+
+
+def evaluate(config: EvalConfig, log: Callable[[str], None] = print) -> dict:
+    """Runs every episode not yet in `out_dir`, then writes results.json and the plot. Returns the results."""
+    out_dir = pathlib.Path(config.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    check_settings(out_dir, config.settings())
+    records = load_records(out_dir)
+    pending = [key for key in config.episodes() if key not in records]
+    video_camera = config.video_camera if config.save_videos else None
+    if video_camera is not None and (why := video_support()) is not None:
+        log(f"warning: {why}; no videos will be written")
+        video_camera = None
+    log(f"{len(config.episodes()) - len(pending)} episodes already done, {len(pending)} to run")
+    metadata = None
+    if pending:
+        client = _connect(config)
+        metadata = client.get_server_metadata()
+        try:
+            _run_pending(config, client.infer, pending, records, out_dir, video_camera, log)
+        finally:
+            client.close()
+    return write_results(config, records, out_dir, metadata)
+
+
+def _run_pending(config, infer, pending, records, out_dir, video_camera, log) -> None:
+    envs: dict[tuple[str, str], env_lib.AlohaSimEnv] = {}
+    try:
+        for task, mode, seed in pending:
+            if (task, mode) not in envs:
+                envs[(task, mode)] = env_lib.AlohaSimEnv(config.sim_config(mode, task))
+            record, frames = run_episode(envs[(task, mode)], infer, task, mode, seed, config.execute_steps,
+                                         video_camera)
+            if video_camera is not None:
+                write_video(out_dir / "videos" / f"{task}_{mode}_seed{seed}.mp4", frames)
+            append_record(out_dir, record)
+            records[(task, mode, seed)] = record
+            log(f"{episode_name(task, mode, seed)}: success={record['success']} steps={record['steps']} "
+                f"max_reward={record['max_reward']}")
+    finally:
+        for e in envs.values():
+            e.close()

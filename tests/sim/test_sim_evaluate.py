@@ -1,0 +1,267 @@
+"""The closed-loop evaluation client against a stub policy server speaking openpi's websocket protocol."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import threading
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from priorvla_jax.serving import msgpack_numpy
+from priorvla_jax.sim import evaluate as ev
+from priorvla_jax.sim import experts, scenes
+
+H = 10  # chunk length the stub returns
+SIZE = 64
+
+
+class StubServer:
+    """asyncio websockets server on 127.0.0.1 (port 0) in a background thread: the metadata frame first,
+    then per request {"actions": [H, 14], "policy_timing", "server_timing"}. `reply(i, request)` makes the
+    actions of the i-th request (global count); returning a str sends a text (error) frame."""
+
+    def __init__(self, reply):
+        self.reply = reply
+        self.requests: list[dict] = []
+        self.connections = 0
+        self._loop = asyncio.new_event_loop()
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        assert self._ready.wait(10), "stub server did not start"
+
+    def _run(self):
+        asyncio.set_event_loop(self._loop)
+        self._loop.run_until_complete(self._start())
+        self._ready.set()
+        self._loop.run_forever()
+
+    async def _start(self):
+        from websockets.asyncio.server import serve
+
+        self._server = await serve(self._handle, "127.0.0.1", 0, compression=None, max_size=None)
+        self.port = self._server.sockets[0].getsockname()[1]
+
+    async def _handle(self, ws):
+        self.connections += 1
+        await ws.send(msgpack_numpy.packb({"stub": True, "action_horizon": H}))
+        async for frame in ws:
+            request = msgpack_numpy.unpackb(frame)
+            self.requests.append(request)
+            actions = self.reply(len(self.requests) - 1, request)
+            if isinstance(actions, str):
+                await ws.send(actions)
+                continue
+            await ws.send(msgpack_numpy.packb({"actions": actions, "policy_timing": {"infer_ms": 0.1},
+                                               "server_timing": {"infer_ms": 0.2}}))
+
+    def close(self):
+        async def stop():
+            self._server.close()
+            await self._server.wait_closed()
+
+        asyncio.run_coroutine_threadsafe(stop(), self._loop).result(10)
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(10)
+
+
+@pytest.fixture
+def stub():
+    servers = []
+
+    def make(reply):
+        servers.append(StubServer(reply))
+        return servers[-1]
+
+    yield make
+    for s in servers:
+        s.close()
+
+
+def zeros(i, request):
+    return np.zeros((H, 14), np.float32)
+
+
+def config_for(server, out_dir, **kw):
+    base = dict(host="127.0.0.1", port=server.port, out_dir=str(out_dir), height=SIZE, width=SIZE,
+                connect_timeout=10.0)
+    return ev.EvalConfig(**{**base, **kw})
+
+
+# --- Wilson interval ---
+def wilson_by_quadratic(k, n, z):
+    """Independent route: the interval's ends are the roots p of (p - k/n)^2 = z^2 p (1 - p) / n."""
+    ph = k / n
+    a, b, c = 1 + z * z / n, -(2 * ph + z * z / n), ph * ph
+    disc = math.sqrt(b * b - 4 * a * c)
+    return (-b - disc) / (2 * a), (-b + disc) / (2 * a)
+
+
+@pytest.mark.parametrize("k,n", [(0, 10), (10, 10), (3, 10), (1, 1), (0, 1), (17, 50), (49, 50)])
+def test_wilson_matches_quadratic_roots(k, n):
+    from scipy.stats import norm
+
+    z = norm.ppf(0.975)
+    low, high = ev.wilson_interval(k, n)
+    ref_low, ref_high = wilson_by_quadratic(k, n, z)
+    assert low == pytest.approx(max(0.0, ref_low), abs=1e-12)
+    assert high == pytest.approx(min(1.0, ref_high), abs=1e-12)
+    assert 0 <= low <= k / n <= high <= 1
+    if k == 0:
+        assert low == 0.0 and high > 0
+    if k == n:
+        assert high == 1.0 and low < 1
+
+
+def test_wilson_rejects_empty():
+    with pytest.raises(ValueError, match="n >= 1"):
+        ev.wilson_interval(0, 0)
+
+
+# --- the client against the stub ---
+def test_zero_policy_runs_resumes_and_reports(stub, tmp_path):
+    server = stub(zeros)
+    k, max_steps, seeds = 3, 10, (0, 1)
+    config = config_for(server, tmp_path, tasks=("transfer_cube",), modes=("easy", "hard"), seeds=seeds,
+                        execute_steps=k, max_steps=max_steps, cameras=("cam_high",))
+    results = ev.evaluate(config, log=lambda _: None)
+
+    # k actions per query: every episode runs to the cap and asks ceil(steps / k) times.
+    per_episode = math.ceil(max_steps / k)
+    assert len(server.requests) == 4 * per_episode and server.connections == 1
+    req = server.requests[0]
+    assert req["state"].shape == (14,) and req["state"].dtype == np.float32
+    assert set(req["images"]) == {"cam_high"} and req["images"]["cam_high"].shape == (3, SIZE, SIZE)
+    assert req["prompt"] == "Transfer the cube."
+
+    on_disk = json.loads((tmp_path / ev.RESULTS_FILE).read_text())
+    assert on_disk["summary"] == results["summary"]
+    assert [(e["mode"], e["seed"]) for e in on_disk["episodes"]] == [("easy", 0), ("easy", 1), ("hard", 0), ("hard", 1)]
+    for e in on_disk["episodes"]:
+        assert {"task", "mode", "seed", "success", "steps", "max_reward"} <= set(e)
+        assert e["task"] == "transfer_cube" and e["steps"] == max_steps and e["success"] is False
+        assert e["queries"] == per_episode and 0 <= e["max_reward"] <= 4
+    assert [(r["task"], r["mode"]) for r in on_disk["summary"]] == [("transfer_cube", "easy"), ("transfer_cube", "hard")]
+    for row in on_disk["summary"]:
+        assert row["n"] == 2 and row["successes"] == 0 and row["rate"] == 0.0
+        assert (row["wilson_low"], row["wilson_high"]) == pytest.approx(ev.wilson_interval(0, 2))
+    with Image.open(tmp_path / ev.PLOT_FILE) as img:
+        img.verify()
+    assert len((tmp_path / ev.EPISODES_FILE).read_text().splitlines()) == 4
+
+    # Rerun: nothing new is simulated or requested (not even a connection); the report is identical.
+    again = ev.evaluate(config, log=lambda _: None)
+    assert len(server.requests) == 4 * per_episode and server.connections == 1
+    assert again["episodes"] == results["episodes"]
+
+    # Extend the seed list: only the new seed runs (per mode).
+    more = dataclasses_replace(config, seeds=(0, 1, 2))
+    ev.evaluate(more, log=lambda _: None)
+    assert len(server.requests) == 6 * per_episode and server.connections == 2
+    assert len((tmp_path / ev.EPISODES_FILE).read_text().splitlines()) == 6
+
+    # Other settings in the same folder are refused.
+    with pytest.raises(ValueError, match="other settings"):
+        ev.evaluate(dataclasses_replace(config, execute_steps=5), log=lambda _: None)
+
+
+def dataclasses_replace(config, **kw):
+    import dataclasses
+
+    return dataclasses.replace(config, **kw)
+
+
+def direct_replay(make_env, actions):
+    """States before every step and the first success step of `actions` run open-loop in the env."""
+    env = make_env(cameras=())
+    states = [env.reset(0)["state"]]
+    for t, a in enumerate(actions):
+        result = env.step(a)
+        states.append(result.observation["state"])
+        if result.success:
+            return np.stack(states), t + 1
+    raise AssertionError("the scripted plan does not succeed open-loop")
+
+
+def test_scripted_replay_executes_k_of_each_chunk(stub, tmp_path, make_env):
+    """The stub replays the scripted expert's joint trajectory, chunk i = plan[i*k : i*k + H]. The client must
+    execute exactly the first k actions of each chunk, in order: then the state in request i is the open-loop
+    state after i*k plan steps (MuJoCo is deterministic), and the episode stops at the plan's first success."""
+    k = 4
+    plan = experts.plan("transfer_cube", 0, scenes.sample_scene(scenes.SceneConfig(), 0, np.zeros((1, 2))))
+    pad = np.concatenate([plan, np.repeat(plan[-1:], H, 0)]).astype(np.float32)
+    states, first_success = direct_replay(make_env, pad.astype(np.float64))
+    server = stub(lambda i, request: pad[i * k: i * k + H])
+    config = config_for(server, tmp_path, tasks=("transfer_cube",), modes=("easy",), seeds=(0,), execute_steps=k,
+                        cameras=("cam_high",), save_videos=True)
+    results = ev.evaluate(config, log=lambda _: None)
+    (episode,) = results["episodes"]
+    assert episode["success"] is True and episode["max_reward"] == 4
+    assert episode["steps"] == first_success < config.max_steps  # stopped at the first success
+    assert len(server.requests) == math.ceil(episode["steps"] / k) == episode["queries"]
+    for i, request in enumerate(server.requests):
+        np.testing.assert_array_equal(request["state"], states[i * k], err_msg=f"request {i}")
+    assert results["summary"] == [{"task": "transfer_cube", "mode": "easy", "n": 1, "successes": 1, "rate": 1.0,
+                                   "wilson_low": pytest.approx(ev.wilson_interval(1, 1)[0]), "wilson_high": 1.0}]
+    import imageio.v2 as imageio
+
+    video = tmp_path / "videos" / "transfer_cube_easy_seed0.mp4"
+    with imageio.get_reader(video) as reader:
+        n_frames = sum(1 for _ in reader)
+    assert n_frames == episode["steps"] + 1  # the reset frame and one per step
+
+
+def test_text_frame_names_the_episode(stub, tmp_path):
+    server = stub(lambda i, request: "Traceback: boom" if i == 2 else zeros(i, request))
+    config = config_for(server, tmp_path, tasks=("insertion",), modes=("easy",), seeds=(7,), execute_steps=2,
+                        max_steps=20, cameras=("cam_high",))
+    with pytest.raises(ev.EvaluationError, match=r"(?s)insertion/easy/seed 7: query 3 failed.*Traceback: boom"):
+        ev.evaluate(config, log=lambda _: None)
+    assert not (tmp_path / ev.EPISODES_FILE).exists()  # the failed episode is not recorded as finished
+
+
+def test_short_chunk_is_an_error(stub, tmp_path):
+    server = stub(lambda i, request: np.zeros((2, 14), np.float32))
+    config = config_for(server, tmp_path, tasks=("transfer_cube",), modes=("easy",), seeds=(0,), execute_steps=5,
+                        max_steps=10, cameras=("cam_high",))
+    with pytest.raises(ev.EvaluationError, match=r"transfer_cube/easy/seed 0: .*2 actions per chunk.*execute_steps=5"):
+        ev.evaluate(config, log=lambda _: None)
+
+
+def test_videos_without_ffmpeg_write_nothing(stub, tmp_path, monkeypatch):
+    monkeypatch.setattr(ev, "video_support", lambda: "rollout videos need `imageio-ffmpeg`")
+    server = stub(zeros)
+    messages = []
+    config = config_for(server, tmp_path, tasks=("transfer_cube",), modes=("easy",), seeds=(0,), execute_steps=5,
+                        max_steps=5, cameras=("cam_high",), save_videos=True)
+    ev.evaluate(config, log=messages.append)
+    assert any("imageio-ffmpeg" in m and "no videos" in m for m in messages)
+    assert not (tmp_path / "videos").exists()
+
+
+def test_truncated_log_line_is_rerun(tmp_path):
+    (tmp_path / ev.EPISODES_FILE).write_text(
+        json.dumps({"task": "insertion", "mode": "hard", "seed": 3, "success": True, "steps": 5, "max_reward": 4})
+        + "\n" + '{"task": "insertion", "mode": "ha')
+    assert list(ev.load_records(tmp_path)) == [("insertion", "hard", 3)]
+    ev.append_record(tmp_path, {"task": "insertion", "mode": "hard", "seed": 4, "success": False, "steps": 5,
+                                "max_reward": 0})
+    assert list(ev.load_records(tmp_path)) == [("insertion", "hard", 3), ("insertion", "hard", 4)]
+
+
+def test_config_errors():
+    config = ev.EvalConfig()
+    assert config.execute_steps == 15 and config.host == "127.0.0.1"
+    assert config.sim_config("hard", "insertion").scene == scenes.SceneConfig(mode="hard", pool="eval")
+    with pytest.raises(ValueError, match="tasks"):
+        ev.EvalConfig(tasks=("stack",))
+    with pytest.raises(ValueError, match="modes"):
+        ev.EvalConfig(modes=("medium",))
+    with pytest.raises(ValueError, match="execute_steps"):
+        ev.EvalConfig(execute_steps=0)
+    with pytest.raises(ValueError, match="seeds"):
+        ev.EvalConfig(seeds=(1, 1))
