@@ -177,19 +177,7 @@ class Pi05:
     def __init__(self, config: Pi05Config):
         self.config = config
         c = config
-        if c.vlm.num_heads != c.action_expert.num_heads or c.vlm.head_dim != c.action_expert.head_dim:
-            raise ValueError("VLM and action expert must share num_heads and head_dim (joint attention)")
-        self.llm = gemma.Module(
-            configs=(c.vlm, c.action_expert),
-            adarms=(False, True),
-            vocab_size=c.vocab_size,
-            embed_dtype=c.dtype,
-            remat=c.remat,
-            unroll_layers=c.unroll_layers,
-        )
-        self.img = siglip.Module(
-            c.siglip, num_classes=c.vlm.width, dtype_mm=c.dtype, remat=c.remat, unroll_layers=c.unroll_layers
-        )
+        self.llm, self.img = build_modules(c, experts=(c.vlm, c.action_expert))
 
     # -- parameters --------------------------------------------------------------------------------------
 
@@ -281,6 +269,26 @@ class Pi05:
         return euler_sample(
             lambda x_t, t: self.forward(params, obs, x_t, jnp.broadcast_to(t, (b,)))["v_t"], noise, num_steps
         )
+
+
+def build_modules(c: Pi05Config, experts) -> tuple[gemma.Module, siglip.Module]:
+    """The shared linen modules: a Gemma over `experts` (expert 0 the VLM with plain RMSNorm, the others
+    adaRMS-conditioned action experts; None = absent) and SigLIP with a head to the VLM width."""
+    for e in experts[1:]:
+        if e is not None and (e.num_heads, e.head_dim) != (c.vlm.num_heads, c.vlm.head_dim):
+            raise ValueError("VLM and action experts must share num_heads and head_dim (joint attention)")
+    llm = gemma.Module(
+        configs=tuple(experts),
+        adarms=(False, *([True] * (len(experts) - 1))),
+        vocab_size=c.vocab_size,
+        embed_dtype=c.dtype,
+        remat=c.remat,
+        unroll_layers=c.unroll_layers,
+    )
+    img = siglip.Module(
+        c.siglip, num_classes=c.vlm.width, dtype_mm=c.dtype, remat=c.remat, unroll_layers=c.unroll_layers
+    )
+    return llm, img
 
 
 def init_llm(llm: gemma.Module, rng, run_expert) -> dict:

@@ -27,9 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from priorvla_jax.models import checkpoint
-from priorvla_jax.models import gemma
 from priorvla_jax.models import pi05
-from priorvla_jax.models import siglip
 from priorvla_jax.models import token_groups as tg
 from priorvla_jax.models.observation import Observation, check_observation
 
@@ -126,19 +124,8 @@ class PriorVLA:
         self.lengths = {g: all_lengths[g] for g in self.groups.names}
         if any(g.expert == PE for g in self.groups.groups) and not config.has_pe_weights:
             raise ValueError("the token groups use the Prior Expert, but prior_expert='none'")
-        if b.vlm.num_heads != b.action_expert.num_heads or b.vlm.head_dim != b.action_expert.head_dim:
-            raise ValueError("VLM and action experts must share num_heads and head_dim (joint attention)")
-        self.llm = gemma.Module(
-            configs=(b.vlm, b.action_expert if config.has_pe_weights else None, b.action_expert),
-            adarms=(False, True, True),
-            vocab_size=b.vocab_size,
-            embed_dtype=b.dtype,
-            remat=b.remat,
-            unroll_layers=b.unroll_layers,
-        )
-        self.img = siglip.Module(
-            b.siglip, num_classes=b.vlm.width, dtype_mm=b.dtype, remat=b.remat, unroll_layers=b.unroll_layers
-        )
+        pe = b.action_expert if config.has_pe_weights else None
+        self.llm, self.img = pi05.build_modules(b, experts=(b.vlm, pe, b.action_expert))
         self.pi05 = pi05.Pi05(b)  # the base model: the source of initial weights and the reference
 
     # -- parameters --------------------------------------------------------------------------------------
