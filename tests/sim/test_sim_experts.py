@@ -26,10 +26,13 @@ def test_transfer_cube_expert_succeeds(make_env, mode):
         assert ep.actions.shape == ep.states.shape == (300, 14)
 
 
-def test_insertion_expert_succeeds_easy(make_env):
-    env = make_env(task="insertion", cameras=())
-    ep = experts.run_expert(env, 0)
-    assert ep.success, ep.max_reward
+@pytest.mark.parametrize("mode", ["easy", "hard"])
+def test_insertion_expert_succeeds(make_env, mode):
+    env = make_env(task="insertion", mode=mode, cameras=())
+    # Easy seeds 4 and 6 failed open-loop (the peg caught the socket's rim); the alignment feedback fixes them.
+    for seed in (0, 4, 6):
+        ep = experts.run_expert(env, seed)
+        assert ep.success, (mode, seed, ep.max_reward)
 
 
 def test_expert_plan_is_deterministic():

@@ -129,6 +129,35 @@ def insertion_waypoints(peg_xyz: np.ndarray, socket_xyz: np.ndarray, table_dz: f
     return left, right
 
 
+class _PegAlignment:
+    """Feedback on the peg's line of approach, added to the right gripper's waypoints.
+
+    The peg (2 cm square) enters the socket's 3.6 cm square tube with 8 mm of play, and where the gripper
+    holds it varies by several millimetres with the grasp; open-loop, the peg's tip catches the socket's rim
+    in about 1 episode in 5, pivots in the fingers and never reaches the pin. From the meeting phase on, the
+    peg's centre is steered onto the socket's axis (y, z in the socket's frame) by an integral controller on
+    the mocap target; the insertion itself (x) stays scripted. The planner reads object poses from the
+    simulator; the recorded trajectory is still plain joint commands.
+    """
+
+    GAIN = 0.15  # fraction of the remaining error corrected per step
+
+    def __init__(self, horizon: int):
+        self.start = int(175 * horizon / 300)
+        self.correction = np.zeros(3)
+
+    def update(self, t: int, data: mujoco.MjData) -> np.ndarray:
+        if t >= self.start:
+            peg, socket = data.qpos[16:19], data.qpos[23:30]
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, socket[3:])
+            rot = rot.reshape(3, 3)
+            offset = rot.T @ (peg - socket[:3])  # peg centre in the socket's frame; the axis is x
+            offset[0] = 0.0
+            self.correction -= self.GAIN * (rot @ offset)
+        return self.correction
+
+
 def plan(task: str, seed: int, scene: scenes.SceneSample, horizon: int = env_lib.MAX_STEPS) -> np.ndarray:
     """Joint-space action trajectory [horizon, 14] for episode `seed` of `task` in `scene`.
 
@@ -153,8 +182,11 @@ def plan(task: str, seed: int, scene: scenes.SceneSample, horizon: int = env_lib
         left, right = insertion_waypoints(poses[0, :3], poses[1, :3], scene.table_dz, horizon)
     n_sub = int(round(env_lib.CONTROL_DT / model.opt.timestep))
     actions = np.zeros((horizon, 14), np.float32)
+    align = _PegAlignment(horizon) if task == "insertion" else None
     for t in range(horizon):
         (lx, lq, lg), (rx, rq, rg) = interpolate(left, t), interpolate(right, t)
+        if align is not None:
+            rx = rx + align.update(t, data)
         data.mocap_pos[0], data.mocap_quat[0] = lx, lq
         data.mocap_pos[1], data.mocap_quat[1] = rx, rq
         lc, rc = env_lib.unnormalize_gripper(lg), env_lib.unnormalize_gripper(rg)

@@ -1,0 +1,47 @@
+"""Success rate of the scripted experts (no rendering), per task x mode, with 95% Wilson intervals.
+
+    python scripts/expert_success.py --num-seeds 50
+    python scripts/expert_success.py --modes hard --pool eval --start-seed 10000
+"""
+
+from __future__ import annotations
+
+import time
+
+
+def main(
+    tasks: tuple[str, ...] = ("transfer_cube", "insertion"),
+    modes: tuple[str, ...] = ("easy", "hard"),
+    pool: str = "train",
+    num_seeds: int = 50,
+    start_seed: int = 0,
+) -> None:
+    """Args:
+    tasks: which tasks.
+    modes: which scene modes.
+    pool: Hard's appearance pool.
+    num_seeds: consecutive seeds per task x mode.
+    start_seed: the first seed.
+    """
+    from priorvla_jax.sim import env as env_lib
+    from priorvla_jax.sim import evaluate, experts, scenes
+
+    for task in tasks:
+        for mode in modes:
+            env = env_lib.AlohaSimEnv(env_lib.SimConfig(task=task, cameras=(), scene=scenes.SceneConfig(mode=mode, pool=pool)))
+            t0, failed = time.perf_counter(), []
+            for seed in range(start_seed, start_seed + num_seeds):
+                ep = experts.run_expert(env, seed)
+                if not ep.success:
+                    failed.append(f"{seed} (reward {ep.max_reward})")
+            env.close()
+            ok = num_seeds - len(failed)
+            lo, hi = evaluate.wilson_interval(ok, num_seeds)
+            print(f"{task:14s} {mode:4s} {ok}/{num_seeds} = {ok / num_seeds:.0%} [{lo:.2f}, {hi:.2f}]  "
+                  f"{(time.perf_counter() - t0) / num_seeds:.2f} s/episode  failed: {', '.join(failed) or '-'}")
+
+
+if __name__ == "__main__":
+    import tyro
+
+    tyro.cli(main)
