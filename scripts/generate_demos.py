@@ -1,63 +1,16 @@
-"""Scripted-expert demos for gym-aloha's TransferCube / Insertion as a LeRobot v3.0 dataset.
+"""Scripted-expert demos for gym-aloha's TransferCube / Insertion as one LeRobot v3.0 dataset
+(`priorvla_jax.sim.demos`): successful episodes only, resumable through `<root>.staging/`.
 
-Episodes are seeds start_seed, start_seed + 1, ...; only successful ones are kept, until `num_episodes`
-successes (or `max_attempts` seeds). Resumable: every finished seed (success or failure) is staged under
-`<root>.staging/` and is not redone on a rerun; the dataset is written from the staged episodes at the end.
-
-    python scripts/generate_demos.py --root data/aloha_sim_transfer_cube_hard --task transfer_cube \
+    python scripts/generate_demos.py --root data/aloha_sim_hard_train --tasks transfer_cube insertion \
         --mode hard --num-episodes 50 --height 224 --width 224
 """
 
 from __future__ import annotations
 
-import json
-import pathlib
-import shutil
-import time
-
-import numpy as np
-
-FPS = 50
-
-
-def _stage_path(staging: pathlib.Path, seed: int) -> pathlib.Path:
-    return staging / f"seed_{seed:010d}.npz"
-
-
-def _save_staged(path: pathlib.Path, ep) -> None:
-    tmp = path.with_suffix(".tmp.npz")
-    arrays = {f"image_{c}": v for c, v in ep.images.items()} if ep.success else {}  # failures: no pixels
-    np.savez(tmp, states=ep.states, actions=ep.actions, success=ep.success, prompt=ep.prompt, **arrays)
-    tmp.replace(path)  # atomic: a killed run never leaves a half-written episode
-
-
-def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple[str, ...], repo_id: str) -> None:
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    first = np.load(staged[0])
-    features = {
-        **{f"observation.images.{c}": {"dtype": "image", "shape": (*first[f"image_{c}"].shape[2:], 3),  # [T, 3, H, W]
-                                       "names": ["height", "width", "channels"]} for c in cameras},
-        "observation.state": {"dtype": "float32", "shape": (14,), "names": None},
-        "action": {"dtype": "float32", "shape": (14,), "names": None},
-    }
-    ds = LeRobotDataset.create(repo_id, fps=FPS, features=features, root=root, use_videos=False)
-    for path in staged:
-        z = np.load(path)
-        prompt = str(z["prompt"])
-        for t in range(len(z["states"])):
-            frame = {f"observation.images.{c}": z[f"image_{c}"][t].transpose(1, 2, 0) for c in cameras}
-            frame["observation.state"] = z["states"][t]
-            frame["action"] = z["actions"][t]
-            frame["task"] = prompt
-            ds.add_frame(frame)
-        ds.save_episode()
-    ds.finalize()
-
 
 def main(
     root: str,
-    task: str = "transfer_cube",
+    tasks: tuple[str, ...] = ("transfer_cube",),
     mode: str = "easy",
     pool: str = "train",
     num_episodes: int = 50,
@@ -66,74 +19,24 @@ def main(
     height: int = 224,
     width: int = 224,
     cameras: tuple[str, ...] = ("cam_high", "cam_left_wrist", "cam_right_wrist"),
-    prompt: str | None = None,
     repo_id: str = "priorvla/aloha_sim",
 ) -> None:
     """Args:
     root: dataset folder to write (must not exist yet, unless it is a finished run's output).
-    task: "transfer_cube" or "insertion".
+    tasks: "transfer_cube" and/or "insertion"; each episode carries its task's prompt.
     mode: "easy" (stock scene) or "hard" (randomised, RoboTwin-2.0-style).
     pool: Hard's appearance pool: "train" for demos, "eval" for out-of-distribution evaluation.
-    num_episodes: successful episodes to keep.
-    start_seed: first seed; seeds are consecutive.
-    max_attempts: stop after this many seeds (default 2 x num_episodes).
+    num_episodes: successful episodes to keep per task.
+    start_seed: first seed of every task; seeds are consecutive (keep them below the evaluation seeds, 10000+).
+    max_attempts: stop a task after this many seeds (default 2 x num_episodes).
     height, width: camera image size.
     cameras: which of cam_high, cam_left_wrist, cam_right_wrist to record.
-    prompt: task prompt stored per episode (default: the task's).
     repo_id: LeRobot repo id in the dataset's metadata.
     """
-    from tqdm import tqdm
+    from priorvla_jax.sim import demos
 
-    from priorvla_jax.sim import env as env_lib
-    from priorvla_jax.sim import experts, scenes
-
-    out = pathlib.Path(root)
-    if (out / "meta" / "info.json").is_file():
-        print(f"dataset already complete at {out}; nothing to do")
-        return
-    if out.exists():  # a run killed while writing the dataset: rewrite it from the staged episodes
-        shutil.rmtree(out)
-    if num_episodes < 1:
-        raise ValueError(f"--num-episodes must be positive, got {num_episodes}")
-    config = env_lib.SimConfig(task=task, cameras=tuple(cameras), height=height, width=width,
-                               scene=scenes.SceneConfig(mode=mode, pool=pool), prompt=prompt)
-    staging = out.parent / f"{out.name}.staging"
-    staging.mkdir(parents=True, exist_ok=True)
-    settings = {"task": task, "mode": mode, "pool": pool, "height": height, "width": width,
-                "cameras": list(cameras), "prompt": config.task_prompt, "start_seed": start_seed}
-    settings_file = staging / "settings.json"
-    if settings_file.is_file() and json.loads(settings_file.read_text()) != settings:
-        raise ValueError(f"{staging} was staged with other settings {settings_file.read_text()}; "
-                         f"use another --root or delete the staging folder")
-    settings_file.write_text(json.dumps(settings))
-    max_attempts = max_attempts or 2 * num_episodes
-    env = env_lib.AlohaSimEnv(config)
-    kept: list[pathlib.Path] = []
-    t0, new = time.perf_counter(), 0
-    bar = tqdm(total=num_episodes, desc=f"{task}/{mode} demos", unit="ep")
-    for seed in range(start_seed, start_seed + max_attempts):
-        if len(kept) >= num_episodes:
-            break
-        path = _stage_path(staging, seed)
-        if path.is_file():
-            success = bool(np.load(path)["success"])
-        else:
-            ep = experts.run_expert(env, seed)
-            _save_staged(path, ep)
-            success, new = ep.success, new + 1
-        if success:
-            kept.append(path)
-            bar.update(1)
-        bar.set_postfix(seed=seed, kept=len(kept))
-    bar.close()
-    env.close()
-    if not kept:
-        raise RuntimeError(f"no successful episode in seeds {start_seed}..{start_seed + max_attempts - 1}")
-    if len(kept) < num_episodes:
-        print(f"warning: only {len(kept)} successes in {max_attempts} seeds")
-    print(f"{new} episodes simulated in {time.perf_counter() - t0:.0f} s; writing {len(kept)} to {out}")
-    write_dataset(out, kept, tuple(cameras), repo_id)
-    print(f"done: {out}")
+    demos.generate(root, tasks=tasks, mode=mode, pool=pool, num_episodes=num_episodes, start_seed=start_seed,
+                   max_attempts=max_attempts, height=height, width=width, cameras=cameras, repo_id=repo_id)
 
 
 if __name__ == "__main__":

@@ -4,8 +4,8 @@ import pytest
 
 import priorvla_jax.sim  # noqa: F401  (sets MUJOCO_GL=egl before anything imports mujoco)
 
-pytest.importorskip("gym_aloha")
-pytest.importorskip("mujoco")
+import gym_aloha  # noqa: E402,F401  (project dependencies: a missing one fails loudly, never skips)
+import mujoco  # noqa: E402,F401
 
 SIZE = 64
 

@@ -1,26 +1,18 @@
-"""generate_demos.py: a 2-episode dataset that the project's data pipeline loads; reruns do no work."""
-
-import importlib.util
-import pathlib
+"""sim.demos: a dataset of one episode per task that the project's data pipeline loads; reruns do no work."""
 
 import numpy as np
 import pytest
 
-SCRIPT = pathlib.Path(__file__).parents[2] / "scripts" / "generate_demos.py"
+from priorvla_jax.sim import demos
 
-
-def _load_script():
-    spec = importlib.util.spec_from_file_location("generate_demos", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+TASKS = ("transfer_cube", "insertion")
 
 
 @pytest.fixture(scope="module")
 def demo_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("demos") / "aloha_cube"
-    _load_script().main(root=str(root), task="transfer_cube", mode="hard", num_episodes=2, height=32, width=32,
-                        cameras=("cam_high", "cam_left_wrist", "cam_right_wrist"))
+    root = tmp_path_factory.mktemp("demos") / "aloha_both"
+    demos.generate(root, tasks=TASKS, mode="hard", num_episodes=1, height=32, width=32,
+                   cameras=("cam_high", "cam_left_wrist", "cam_right_wrist"), progress=False)
     return root
 
 
@@ -49,17 +41,23 @@ def test_dataset_contents_and_resume(demo_root, capsys):
 
     info = json.loads((demo_root / "meta" / "info.json").read_text())
     assert info["total_episodes"] == 2 and info["total_frames"] == 600 and info["fps"] == 50
+    import pandas as pd  # LeRobot v3.0 keeps the task table in meta/tasks.parquet, indexed by the prompt
+
+    tasks = list(pd.read_parquet(demo_root / "meta" / "tasks.parquet").index)
+    assert sorted(tasks) == sorted(["Transfer the cube.", "Insert the peg into the socket."])
     assert info["features"]["observation.images.cam_high"]["shape"] == [32, 32, 3]
     assert info["features"]["action"]["shape"] == [14]
-    staged = sorted((demo_root.parent / f"{demo_root.name}.staging").glob("seed_*.npz"))
-    assert len(staged) >= 2 and all(bool(np.load(p)["success"]) for p in staged[:2])
+    staging = demo_root.parent / f"{demo_root.name}.staging"
+    for task in TASKS:
+        staged = demos.stage_path(staging, task, 0)
+        assert bool(np.load(staged)["success"]), task
     # Killed before writing: the rerun rebuilds from the staged episodes, simulating nothing.
     import shutil
 
     shutil.rmtree(demo_root)
-    _load_script().main(root=str(demo_root), task="transfer_cube", mode="hard", num_episodes=2, height=32, width=32)
+    demos.generate(demo_root, tasks=TASKS, mode="hard", num_episodes=1, height=32, width=32, progress=False)
     assert "0 episodes simulated" in capsys.readouterr().out
     assert json.loads((demo_root / "meta" / "info.json").read_text())["total_episodes"] == 2
     with pytest.raises(ValueError, match="other settings"):
         shutil.rmtree(demo_root)
-        _load_script().main(root=str(demo_root), task="transfer_cube", mode="easy", num_episodes=2, height=32, width=32)
+        demos.generate(demo_root, tasks=TASKS, mode="easy", num_episodes=1, height=32, width=32, progress=False)

@@ -1,0 +1,138 @@
+"""Scripted-expert demonstrations for TransferCube / Insertion, written as one LeRobot v3.0 dataset.
+
+Per task, episodes are seeds start_seed, start_seed + 1, ...; only successful ones are kept, until
+`num_episodes` successes per task (or `max_attempts` seeds). Resumable: every finished seed (success or
+failure) is staged under `<root>.staging/` and is not redone on a rerun; the dataset is written from the
+staged episodes at the end. Each episode carries its task's prompt, so one dataset can mix both tasks.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import shutil
+import time
+
+import numpy as np
+
+FPS = 50
+
+
+def stage_path(staging: pathlib.Path, task: str, seed: int) -> pathlib.Path:
+    return staging / f"{task}_seed_{seed:010d}.npz"
+
+
+def _save_staged(path: pathlib.Path, ep) -> None:
+    tmp = path.with_suffix(".tmp.npz")
+    arrays = {f"image_{c}": v for c, v in ep.images.items()} if ep.success else {}  # failures: no pixels
+    np.savez_compressed(tmp, states=ep.states, actions=ep.actions, success=ep.success, prompt=ep.prompt, **arrays)
+    tmp.replace(path)  # atomic: a killed run never leaves a half-written episode
+
+
+def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple[str, ...], repo_id: str) -> None:
+    """LeRobot v3.0 dataset (lerobot's own writer) from staged successful episodes, in the given order."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    first = np.load(staged[0])
+    features = {
+        **{f"observation.images.{c}": {"dtype": "image", "shape": (*first[f"image_{c}"].shape[2:], 3),  # [T, 3, H, W]
+                                       "names": ["height", "width", "channels"]} for c in cameras},
+        "observation.state": {"dtype": "float32", "shape": (14,), "names": None},
+        "action": {"dtype": "float32", "shape": (14,), "names": None},
+    }
+    ds = LeRobotDataset.create(repo_id, fps=FPS, features=features, root=root, use_videos=False)
+    for path in staged:
+        z = np.load(path)
+        prompt = str(z["prompt"])
+        for t in range(len(z["states"])):
+            frame = {f"observation.images.{c}": z[f"image_{c}"][t].transpose(1, 2, 0) for c in cameras}
+            frame["observation.state"] = z["states"][t]
+            frame["action"] = z["actions"][t]
+            frame["task"] = prompt
+            ds.add_frame(frame)
+        ds.save_episode()
+    ds.finalize()
+
+
+def generate(
+    root: str | pathlib.Path,
+    tasks: tuple[str, ...] = ("transfer_cube",),
+    mode: str = "easy",
+    pool: str = "train",
+    num_episodes: int = 50,
+    start_seed: int = 0,
+    max_attempts: int | None = None,
+    height: int = 224,
+    width: int = 224,
+    cameras: tuple[str, ...] = ("cam_high", "cam_left_wrist", "cam_right_wrist"),
+    repo_id: str = "priorvla/aloha_sim",
+    progress: bool = True,
+) -> pathlib.Path:
+    """Write the dataset at `root` (no work if it is complete). Returns root.
+
+    Args:
+      tasks: "transfer_cube" and/or "insertion"; each gets num_episodes successes, its default prompt.
+      mode: "easy" (stock scene) or "hard" (randomised, RoboTwin-2.0-style).
+      pool: Hard's appearance pool: "train" for demos, "eval" for out-of-distribution evaluation.
+      num_episodes: successful episodes to keep per task.
+      start_seed: first seed of every task; seeds are consecutive.
+      max_attempts: seeds tried per task at most (default 2 x num_episodes).
+    """
+    from tqdm import tqdm
+
+    from priorvla_jax.sim import env as env_lib
+    from priorvla_jax.sim import experts, scenes
+
+    out = pathlib.Path(root)
+    if (out / "meta" / "info.json").is_file():
+        print(f"dataset already complete at {out}; nothing to do")
+        return out
+    if out.exists():  # a run killed while writing the dataset: rewrite it from the staged episodes
+        shutil.rmtree(out)
+    if num_episodes < 1:
+        raise ValueError(f"num_episodes must be positive, got {num_episodes}")
+    if not tasks or len(set(tasks)) != len(tasks):
+        raise ValueError(f"tasks must be distinct names from {scenes.TASKS}, got {tasks}")
+    configs = {task: env_lib.SimConfig(task=task, cameras=tuple(cameras), height=height, width=width,
+                                       scene=scenes.SceneConfig(mode=mode, pool=pool)) for task in tasks}
+    staging = out.parent / f"{out.name}.staging"
+    staging.mkdir(parents=True, exist_ok=True)
+    settings = {"tasks": list(tasks), "mode": mode, "pool": pool, "height": height, "width": width,
+                "cameras": list(cameras), "start_seed": start_seed}
+    settings_file = staging / "settings.json"
+    if settings_file.is_file() and json.loads(settings_file.read_text()) != settings:
+        raise ValueError(f"{staging} was staged with other settings {settings_file.read_text()}; "
+                         f"use another root or delete the staging folder")
+    settings_file.write_text(json.dumps(settings))
+    max_attempts = max_attempts or 2 * num_episodes
+    kept: list[pathlib.Path] = []
+    t0, new = time.perf_counter(), 0
+    for task, config in configs.items():
+        env = env_lib.AlohaSimEnv(config)
+        kept_task = []
+        bar = tqdm(total=num_episodes, desc=f"{task}/{mode} demos", unit="ep", disable=not progress)
+        for seed in range(start_seed, start_seed + max_attempts):
+            if len(kept_task) >= num_episodes:
+                break
+            path = stage_path(staging, task, seed)
+            if path.is_file():
+                success = bool(np.load(path)["success"])
+            else:
+                ep = experts.run_expert(env, seed)
+                _save_staged(path, ep)
+                success, new = ep.success, new + 1
+            if success:
+                kept_task.append(path)
+                bar.update(1)
+            bar.set_postfix(seed=seed, kept=len(kept_task))
+        bar.close()
+        env.close()
+        if not kept_task:
+            raise RuntimeError(f"no successful {task} episode in seeds {start_seed}..{start_seed + max_attempts - 1}")
+        if len(kept_task) < num_episodes:
+            print(f"warning: only {len(kept_task)} {task} successes in {max_attempts} seeds")
+        kept += kept_task
+    print(f"{new} episodes simulated in {time.perf_counter() - t0:.0f} s; writing {len(kept)} to {out}")
+    write_dataset(out, kept, tuple(cameras), repo_id)
+    print(f"done: {out}")
+    return out
