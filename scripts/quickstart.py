@@ -1,12 +1,13 @@
-"""The README's main job: everything on the CPU from a fresh clone, no downloads.
+"""The README's main job: adapt the shipped simulated-ALOHA pi0.5 base with PriorVLA, on the CPU, no downloads.
 
-1. writes a small synthetic bimanual-ALOHA LeRobot v3.0 dataset to data/tiny_aloha_sim (if missing): three
-   56x56 cameras, 14-D state and actions following smooth per-episode trajectories, one task prompt;
-2. computes its norm stats into assets/trossen/norm_stats.json (if missing);
-3. trains the tiny PriorVLA config on it through the real data pipeline, with the progress bar, and ends
-   with a checkpoint in checkpoints/priorvla_tiny/quickstart/ (resumed if it is already there).
+1. Easy-scene scripted demos of both tasks (TransferCube, Insertion) to data/aloha_sim_easy_adapt, if missing
+   (seeds from 1000: apart from the base's pretraining seeds, 0..~100, and the evaluation seeds, 10000+);
+2. the tiny PriorVLA (`priorvla_sim`) initialised from pretrained/pi05_sim_base (PE = the base's action
+   expert, frozen; AE = a copy; fresh queries) and trained on them with the progress bar; the base's norm
+   stats are reused; a rerun resumes;
+3. prints the two commands that serve the checkpoint and evaluate it in Easy and Hard scenes.
 
-    python scripts/quickstart.py [--steps 200]
+    python scripts/quickstart.py [--episodes-per-task 10] [--steps 600]
 """
 
 from __future__ import annotations
@@ -15,76 +16,55 @@ import dataclasses
 import pathlib
 import time
 
-import numpy as np
-
-CONFIG = "priorvla_tiny"
+CONFIG = "priorvla_sim"
 EXP_NAME = "quickstart"
-CAMERAS = ("cam_high", "cam_left_wrist", "cam_right_wrist")
+START_SEED = 1000
 
 
-def write_tiny_aloha_dataset(root: pathlib.Path, *, episodes: int = 12, length: int = 40, size: int = 56, seed: int = 0) -> None:
-    """A LeRobot v3.0 dataset written with lerobot's own API; images show a moving blob whose position
-    tracks the arm state, so actions are predictable from the observation."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    features = {
-        **{f"observation.images.{c}": {"dtype": "image", "shape": (size, size, 3), "names": ["height", "width", "channels"]} for c in CAMERAS},
-        "observation.state": {"dtype": "float32", "shape": (14,), "names": None},
-        "action": {"dtype": "float32", "shape": (14,), "names": None},
-    }
-    ds = LeRobotDataset.create("priorvla/tiny_aloha_sim", fps=50, features=features, root=root, use_videos=False)
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[0:size, 0:size] / size
-    for _ in range(episodes):
-        phase, amp = rng.uniform(0, 2 * np.pi, 14), rng.uniform(0.2, 0.8, 14)
-        t = np.linspace(0, 1, length + 1)[:, None]
-        traj = (amp * np.sin(2 * np.pi * t + phase)).astype(np.float32)  # [length + 1, 14]
-        for i in range(length):
-            cx, cy = 0.5 + 0.35 * traj[i, 0], 0.5 + 0.35 * traj[i, 7]
-            blob = np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / 0.02)
-            frame = {}
-            for j, cam in enumerate(CAMERAS):
-                img = np.stack([blob, np.roll(blob, 3 * j, axis=0), 0.5 * blob], -1)
-                frame[f"observation.images.{cam}"] = (255 * img).astype(np.uint8)
-            frame["observation.state"] = traj[i]
-            frame["action"] = traj[i + 1]
-            frame["task"] = "transfer the cube"
-            ds.add_frame(frame)
-        ds.save_episode()
-    ds.finalize()
-
-
-def main(steps: int | None = None) -> None:
+def main(episodes_per_task: int = 10, steps: int | None = None, config_name: str = CONFIG, exp_name: str = EXP_NAME,
+         checkpoint_dir: str = "checkpoints", dataset_root: str | None = None) -> pathlib.Path:
     """Args:
+    episodes_per_task: Easy demos per task to adapt on.
     steps: training steps (default: the config's).
+    config_name: which `<variant>_sim` config to run (pi05_full_sim: the full fine-tuning baseline).
+    exp_name: experiment name under checkpoints/<config>/.
+    checkpoint_dir: root of the checkpoints.
+    dataset_root: where the demos go (default: the config's, data/aloha_sim_easy_adapt).
     """
-    from priorvla_jax.data.compute_norm_stats import compute_norm_stats
+    from priorvla_jax.data.lerobot_source import DatasetSpec
+    from priorvla_jax.sim import demos
     from priorvla_jax.training import config as config_lib
     from priorvla_jax.training.checkpoints import experiment_dir, saved_steps
     from priorvla_jax.training.trainer import train
 
-    config = dataclasses.replace(config_lib.get_config(CONFIG), exp_name=EXP_NAME)
-    if steps is not None:
-        config = dataclasses.replace(config, num_train_steps=steps)
+    config = config_lib.get_config(config_name)
+    root = pathlib.Path(dataset_root or config.data.dataset.root)
+    config = dataclasses.replace(
+        config, exp_name=exp_name, checkpoint_dir=checkpoint_dir,
+        data=dataclasses.replace(config.data, dataset=DatasetSpec(root=str(root))),
+        **({"num_train_steps": steps} if steps is not None else {}),
+    )
+    base = pathlib.Path(config.weights.path).parent
+    if not (base / "params").is_dir():
+        raise FileNotFoundError(f"the pretrained sim base was looked for at {base}/params; it ships with the "
+                                f"repository (make it anew with scripts/pretrain_sim_base.py)")
     t0 = time.perf_counter()
-    root = pathlib.Path(config.data.dataset.root)
-    if not (root / "meta" / "info.json").is_file():
-        print(f"[1/3] writing the synthetic dataset to {root}")
-        write_tiny_aloha_dataset(root)
-    else:
-        print(f"[1/3] dataset found at {root}")
-    stats = config.data.norm_stats_file()
-    if not stats.is_file():
-        print(f"[2/3] computing norm stats -> {stats}")
-        compute_norm_stats(config.data)
-    else:
-        print(f"[2/3] norm stats found at {stats}")
-    exp = experiment_dir(config.checkpoint_dir, config.name, EXP_NAME)
-    print(f"[3/3] training {config.name} for {config.num_train_steps} steps -> {exp}")
+    h, w = config.base.image_resolution
+    print(f"[1/2] Easy demos, {episodes_per_task} per task -> {root}")
+    demos.generate(root, tasks=("transfer_cube", "insertion"), mode="easy", num_episodes=episodes_per_task,
+                   start_seed=START_SEED, height=h, width=w)
+    exp = experiment_dir(config.checkpoint_dir, config.name, exp_name)
+    print(f"[2/2] adapting {base} with {config.name} for {config.num_train_steps} steps -> {exp}")
     result = train(config, resume=bool(saved_steps(exp)))
-    last = saved_steps(result["exp_dir"])[-1]
-    print(f"done in {time.perf_counter() - t0:.0f} s: checkpoint {result['exp_dir'] / str(last)}")
-    print(f"serve it:  python serve_policy.py --config {config.name} --checkpoint {result['exp_dir'] / str(last)}")
+    ckpt = result["exp_dir"] / str(saved_steps(result["exp_dir"])[-1])
+    k = config.base.action_horizon // 2
+    print(f"done in {time.perf_counter() - t0:.0f} s: checkpoint {ckpt}")
+    print("serve it:")
+    print(f"  python serve_policy.py --config {config.name} --checkpoint {ckpt} --param-dtype float32 --port 8000")
+    print("evaluate it (another shell; Easy and Hard-eval scenes, both tasks, resumable):")
+    print(f"  python scripts/evaluate.py --port 8000 --out-dir eval/{config.name}_{exp_name} --execute-steps {k} "
+          f"--height {h} --width {w} --seeds 10000 10001 10002 10003 10004 10005 10006 10007 10008 10009")
+    return ckpt
 
 
 if __name__ == "__main__":

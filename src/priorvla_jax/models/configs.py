@@ -33,6 +33,19 @@ MODEL_CONFIGS: dict[str, Pi05Config] = {
         image_resolution=(56, 56),
         remat="none",
     ),
+    # The simulated-ALOHA base (pretrained on the CPU, shipped in pretrained/pi05_sim_base): 4-layer experts,
+    # 56x56 images, H = 20 (the sim executes 10 of 20), 16 prompt tokens (both prompts fit), the small tokenizer.
+    "pi05_sim": Pi05Config(
+        paligemma_variant="sim",
+        action_expert_variant="sim_expert",
+        siglip_variant="sim/14",
+        vocab_size=512,
+        dtype="float32",
+        action_horizon=20,
+        max_token_len=16,
+        image_resolution=(56, 56),
+        remat="none",
+    ),
 }
 
 

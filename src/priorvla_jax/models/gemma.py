@@ -73,6 +73,13 @@ _VARIANTS: dict[str, Config] = {
     # Ours, for CPU work: 2 layers, narrow; the VLM / expert pair share heads and head_dim as required.
     "tiny": Config(width=32, depth=2, mlp_dim=64, num_heads=4, num_kv_heads=1, head_dim=8),
     "tiny_expert": Config(width=16, depth=2, mlp_dim=32, num_heads=4, num_kv_heads=1, head_dim=8),
+    # Ours, for the simulated-ALOHA base pretrained on the CPU (~1.4M parameters with SigLIP "sim").
+    "sim": Config(width=128, depth=4, mlp_dim=256, num_heads=4, num_kv_heads=1, head_dim=32),
+    "sim_expert": Config(width=64, depth=4, mlp_dim=128, num_heads=4, num_kv_heads=1, head_dim=32),
+    "sim_lora": Config(width=128, depth=4, mlp_dim=256, num_heads=4, num_kv_heads=1, head_dim=32, lora_configs=_lora_pair(8)),
+    "sim_expert_lora": Config(
+        width=64, depth=4, mlp_dim=128, num_heads=4, num_kv_heads=1, head_dim=32, lora_configs=_lora_pair(8)
+    ),
     "tiny_lora": Config(
         width=32, depth=2, mlp_dim=64, num_heads=4, num_kv_heads=1, head_dim=8, lora_configs=_lora_pair(4)
     ),

@@ -40,6 +40,8 @@ _SIZES = {
     "So400m": (1152, 27, 4304, 16),
     "H": (1280, 32, 5120, 16),
     "g": (1408, 40, 6144, 16),
+    # Ours (not big_vision's): the simulated-ALOHA base pretrained on the CPU.
+    "sim": (128, 4, 256, 4),
 }
 
 

@@ -279,3 +279,63 @@ for _policy in ("libero", "droid"):
             ),
         )
     )
+
+# Simulated ALOHA (sim/): the project's own pretrain-then-adapt benchmark, small enough for the CPU.
+# 1. `pi05_sim_base`: pi0.5 ("pi05_sim", 1.55M parameters) trained from scratch on Hard train-pool demos of
+#    both tasks (scripts/pretrain_sim_base.py); the result ships in pretrained/pi05_sim_base/ (params/ and
+#    assets/trossen/norm_stats.json).
+# 2. `<variant>_sim`: adapts that base on a few Easy demos (the README main job runs `priorvla_sim`); the
+#    base's norm stats are reused, as a frozen Prior Expert expects the normalisation it was trained with.
+SIM_BASE = _base("pi05_sim")
+SIM_BASE_DIR = "pretrained/pi05_sim_base"
+SIM_PRETRAIN_DATA = "data/aloha_sim_hard_train"
+SIM_ADAPT_DATA = "data/aloha_sim_easy_adapt"
+_SIM_DATA = DataConfig(
+    dataset=DatasetSpec(root=SIM_PRETRAIN_DATA),
+    assets_dir="assets/pi05_sim_base",  # the pretraining set's own stats; they ship with the base
+    policy="aloha",
+    policy_options=(("adapt_to_pi", False),),  # the sim's joints are already in pi0's convention
+    action_horizon=SIM_BASE.action_horizon,
+    tokenizer_path=str(TINY_TOKENIZER_PATH),
+    max_token_len=SIM_BASE.max_token_len,
+    discrete_state_input=False,
+    image_size=SIM_BASE.image_resolution,
+)
+register(
+    TrainConfig(
+        name="pi05_sim_base",
+        model=_spec("pi05_full", SIM_BASE),
+        data=_SIM_DATA,
+        loader=LoaderConfig(global_batch_size=32, augment=True, num_workers=1),
+        optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=200, decay_steps=6_000, weight_decay=1e-4),
+        num_train_steps=6_000,
+        ema_decay=0.999,
+        log_interval=50,
+        save_interval=500,
+        keep_period=None,
+    )
+)
+
+
+def _sim_queries(spec, n: int = 8):
+    if not isinstance(spec, PriorVLAConfig):
+        return spec
+    return dataclasses.replace(spec, n_sq=min(spec.n_sq, n), n_mq=min(spec.n_mq, n), n_aq=min(spec.n_aq, n))
+
+
+for _variant in variants.VARIANTS:
+    register(
+        TrainConfig(
+            name=f"{_variant}_sim",
+            model=_sim_queries(_spec(_variant, SIM_BASE)),
+            data=dataclasses.replace(_SIM_DATA, dataset=DatasetSpec(root=SIM_ADAPT_DATA), base_checkpoint_dir=SIM_BASE_DIR),
+            loader=LoaderConfig(global_batch_size=16, augment=True, num_workers=1),
+            optimizer=OptimizerConfig(peak_lr=2e-4, decay_lr=2e-5, warmup_steps=50, decay_steps=600, weight_decay=1e-4),
+            weights=WeightsConfig("openpi", f"{SIM_BASE_DIR}/params"),
+            num_train_steps=600,
+            ema_decay=0.99,
+            log_interval=25,
+            save_interval=200,
+            keep_period=None,
+        )
+    )
