@@ -17,7 +17,8 @@ def main(config: EvalConfig) -> None:
     results = evaluate(config)
     for row in results["summary"]:
         print(f"{row['task']:>14s} {row['mode']:>5s}: {row['successes']:3d}/{row['n']:<3d} = {row['rate']:6.1%} "
-              f"[{row['wilson_low']:.1%}, {row['wilson_high']:.1%}]")
+              f"[{row['wilson_low']:.1%}, {row['wilson_high']:.1%}]  reached reward 1/2/3: "
+              f"{'/'.join(str(row['reached'][r]) for r in '123')}")
     print(f"results in {config.out_dir}")
 
 

@@ -149,6 +149,8 @@ def test_zero_policy_runs_resumes_and_reports(stub, tmp_path):
     for row in on_disk["summary"]:
         assert row["n"] == 2 and row["successes"] == 0 and row["rate"] == 0.0
         assert (row["wilson_low"], row["wilson_high"]) == pytest.approx(ev.wilson_interval(0, 2))
+        group = [e for e in on_disk["episodes"] if e["mode"] == row["mode"]]
+        assert row["reached"] == {str(r): sum(e["max_reward"] >= r for e in group) for r in (1, 2, 3, 4)}
     with Image.open(tmp_path / ev.PLOT_FILE) as img:
         img.verify()
     assert len((tmp_path / ev.EPISODES_FILE).read_text().splitlines()) == 4
@@ -206,7 +208,8 @@ def test_scripted_replay_executes_k_of_each_chunk(stub, tmp_path, make_env):
     for i, request in enumerate(server.requests):
         np.testing.assert_array_equal(request["state"], states[i * k], err_msg=f"request {i}")
     assert results["summary"] == [{"task": "transfer_cube", "mode": "easy", "n": 1, "successes": 1, "rate": 1.0,
-                                   "wilson_low": pytest.approx(ev.wilson_interval(1, 1)[0]), "wilson_high": 1.0}]
+                                   "wilson_low": pytest.approx(ev.wilson_interval(1, 1)[0]), "wilson_high": 1.0,
+                                   "reached": {"1": 1, "2": 1, "3": 1, "4": 1}}]
     import imageio.v2 as imageio
 
     video = tmp_path / "videos" / "transfer_cube_easy_seed0.mp4"

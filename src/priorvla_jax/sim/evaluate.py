@@ -129,7 +129,8 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
 
 
 def summarize(records: Iterable[dict], tasks: Iterable[str], modes: Iterable[str]) -> list[dict]:
-    """Per task x mode (in the given order): n, successes, rate, Wilson low / high."""
+    """Per task x mode (in the given order): n, successes, rate, Wilson low / high, and partial progress:
+    reached[r] = episodes whose highest reward was at least r (gym-aloha's ladder, r = 1..4)."""
     records = list(records)
     out = []
     for task in tasks:
@@ -139,8 +140,9 @@ def summarize(records: Iterable[dict], tasks: Iterable[str], modes: Iterable[str
                 continue
             n, k = len(group), sum(bool(r["success"]) for r in group)
             low, high = wilson_interval(k, n)
+            reached = {str(r): sum(int(e["max_reward"]) >= r for e in group) for r in range(1, env_lib.MAX_REWARD + 1)}
             out.append({"task": task, "mode": mode, "n": n, "successes": k, "rate": k / n,
-                        "wilson_low": low, "wilson_high": high})
+                        "wilson_low": low, "wilson_high": high, "reached": reached})
     return out
 
 
