@@ -1,0 +1,70 @@
+"""The shipped simulated-ALOHA pi0.5 base (pretrained/pi05_sim_base): loads, is what made.json says, is small
+enough for the repository, and has learned the scripted experts' behaviour."""
+
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+from priorvla_jax.training import config as config_lib
+
+REPO = pathlib.Path(__file__).parents[2]
+BASE = REPO / config_lib.SIM_BASE_DIR
+EVAL_SEEDS_FROM = 10_000  # scripts/evaluate.py's default seeds start here
+
+
+def test_base_is_in_the_repository_and_small():
+    assert (BASE / "params").is_dir(), f"the sim base must ship at {BASE}"
+    size = sum(p.stat().st_size for p in BASE.rglob("*") if p.is_file())
+    assert size <= 20 * 2**20, f"{BASE} is {size / 2**20:.1f} MB"
+
+
+def test_made_json_describes_hard_train_pool_pretraining_disjoint_from_evaluation():
+    made = json.loads((BASE / "made.json").read_text())
+    assert made["config"] == "pi05_sim_base"
+    assert made["data"]["mode"] == "hard" and made["data"]["pool"] == "train"
+    assert set(made["data"]["seeds_tried"]) == {"transfer_cube", "insertion"}
+    assert all(hi < EVAL_SEEDS_FROM for _, hi in made["data"]["seeds_tried"].values())
+    assert made["steps"] >= 1000 and np.isfinite(made["final_loss"])
+
+
+def test_params_restore_with_the_configs_shapes_and_norm_stats_fit_aloha():
+    from priorvla_jax.models import checkpoint
+
+    config = config_lib.get_config("pi05_sim_base")
+    model = config.build_model()
+    params = checkpoint.restore_params(BASE / "params", expected=model.param_shapes())
+    assert all(np.all(np.isfinite(x)) for x in checkpoint.flatten(params).values())
+    adapt = config_lib.get_config("priorvla_sim").data
+    assert adapt.norm_stats_file().resolve() == BASE / "assets" / "trossen" / "norm_stats.json"
+    stats = adapt.load_norm_stats()  # checks the dims against the aloha policy (14) and the quantiles
+    assert stats["state"].q01.shape[-1] >= 14
+
+
+@pytest.fixture(scope="module")
+def base_policy():
+    from priorvla_jax.serving.policy import Policy
+
+    return Policy.from_checkpoint("pi05_sim_base", BASE, param_dtype="float32", num_steps=10)
+
+
+@pytest.mark.parametrize("task", ["transfer_cube", "insertion"])
+def test_base_predicts_the_experts_chunks_on_a_held_out_episode(base_policy, make_env, task):
+    """On a Hard train-pool episode it never saw (seed 900), the base's 20-step chunks are far closer to the
+    scripted expert's next 20 actions than holding the current joints still."""
+    from priorvla_jax.sim import experts
+
+    env = make_env(task=task, mode="hard", size=56)
+    ep = experts.run_expert(env, 900)
+    assert ep.success
+    horizon = base_policy.train_config.base.action_horizon
+    err_model, err_hold = [], []
+    for t in range(0, 240, 20):
+        request = {"state": ep.states[t], "images": {c: v[t] for c, v in ep.images.items()}, "prompt": ep.prompt,
+                   "noise_seed": t}
+        chunk = base_policy.infer(request)["actions"]
+        target = ep.actions[t:t + horizon]
+        err_model.append(np.mean((chunk[:len(target)] - target) ** 2))
+        err_hold.append(np.mean((np.broadcast_to(ep.states[t], target.shape) - target) ** 2))
+    assert np.mean(err_model) < 0.5 * np.mean(err_hold), (np.mean(err_model), np.mean(err_hold))

@@ -1,0 +1,73 @@
+"""The README main job (scripts/quickstart.py) and the base's pretraining script, run end to end at a few
+steps: demos are generated when missing, training starts from the right weights, and the outputs are what
+serve_policy.py and the evaluation client read."""
+
+import importlib.util
+import json
+import pathlib
+
+import numpy as np
+
+REPO = pathlib.Path(__file__).parents[2]
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
+    from priorvla_jax.models import checkpoint
+    from priorvla_jax.serving.policy import Policy
+    from priorvla_jax.training import config as config_lib
+
+    out = _script("pretrain_sim_base").main(
+        episodes_per_task=1, steps=2, dataset_root=str(tmp_path / "demos"), out=str(tmp_path / "base"),
+        checkpoint_dir=str(tmp_path / "ckpt"), assets_dir=str(tmp_path / "assets"))
+    made = json.loads((out / "made.json").read_text())
+    assert made["steps"] == 2 and made["data"]["episodes"] == 2 and made["data"]["mode"] == "hard"
+    assert made["data"]["seeds_tried"] == {"transfer_cube": [0, 0], "insertion": [0, 0]}
+    assert (out / "assets" / "trossen" / "norm_stats.json").is_file()
+    # The export is the last checkpoint's served weights, as the trainer saved them.
+    exported = checkpoint.flatten(checkpoint.restore_params(out / "params"))
+    saved = checkpoint.flatten(checkpoint.restore_params(tmp_path / "ckpt" / "pi05_sim_base" / "pretrain" / "2" / "params"))
+    assert exported.keys() == saved.keys() and all(np.array_equal(exported[k], saved[k]) for k in saved)
+    # It serves as is, and PriorVLA's weight loader takes it (PE = its action expert).
+    policy = Policy.from_checkpoint("pi05_sim_base", out, param_dtype="float32", warmup=False)
+    obs = {"state": np.zeros(14, np.float32), "images": {c: np.zeros((3, 56, 56), np.uint8) for c in
+           ("cam_high", "cam_left_wrist", "cam_right_wrist")}, "prompt": "Transfer the cube."}
+    assert np.isfinite(policy.infer(obs)["actions"]).all()
+    import dataclasses
+
+    from priorvla_jax.models import priorvla
+    from priorvla_jax.training import trainer
+
+    cfg = config_lib.get_config("priorvla_sim")
+    cfg = dataclasses.replace(cfg, weights=dataclasses.replace(cfg.weights, path=str(out / "params")))
+    params = checkpoint.flatten(trainer.initial_params(cfg, cfg.build_model()))
+    pe = [k for k in exported if priorvla.is_prior_expert_path(k)]
+    assert len(pe) > 10
+    for k in pe:  # PE = the base's action expert and projections; AE starts as a copy
+        np.testing.assert_array_equal(params[k], exported[k])
+        np.testing.assert_array_equal(params[priorvla._as_adaptation_path(k)], exported[k])
+    assert params["PaliGemma/llm/embedder/input_embedding"].shape == exported["PaliGemma/llm/embedder/input_embedding"].shape
+
+
+def test_main_job_generates_easy_demos_adapts_the_shipped_base_and_prints_both_commands(tmp_path, capsys):
+    ckpt = _script("quickstart").main(episodes_per_task=1, steps=3, checkpoint_dir=str(tmp_path / "ckpt"),
+                                      dataset_root=str(tmp_path / "easy"))
+    out = capsys.readouterr().out
+    info = json.loads((tmp_path / "easy" / "meta" / "info.json").read_text())
+    assert info["total_episodes"] == 2
+    staged = sorted(p.name for p in (tmp_path / "easy.staging").glob("*.npz"))
+    assert staged == ["insertion_seed_0000001000.npz", "transfer_cube_seed_0000001000.npz"]
+    assert ckpt.name == "3" and (ckpt / "params").is_dir()
+    assert (ckpt / "assets" / "trossen" / "norm_stats.json").is_file()
+    assert f"python serve_policy.py --config priorvla_sim --checkpoint {ckpt}" in out
+    assert "python scripts/evaluate.py --port 8000" in out and "--execute-steps 10 --height 56 --width 56" in out
+    # A rerun finds the demos and the finished run: nothing is simulated, the same checkpoint comes back.
+    again = _script("quickstart").main(episodes_per_task=1, steps=3, checkpoint_dir=str(tmp_path / "ckpt"),
+                                       dataset_root=str(tmp_path / "easy"))
+    assert again == ckpt and "nothing to do" in capsys.readouterr().out
