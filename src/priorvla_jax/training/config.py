@@ -231,7 +231,7 @@ for _variant in ("priorvla", "pi05_full"):
         )
     )
 
-def _tiny_queries(spec, n: int = 4):
+def _capped_queries(spec, n: int):
     """At most n queries per group (0 stays 0, so ablations keep their meaning)."""
     if not isinstance(spec, PriorVLAConfig):
         return spec
@@ -244,7 +244,7 @@ for _variant in variants.VARIANTS:
     register(
         TrainConfig(
             name=f"{_variant}_tiny",
-            model=_tiny_queries(_spec(_variant, TINY_BASE)),
+            model=_capped_queries(_spec(_variant, TINY_BASE), 4),
             data=DataConfig(
                 dataset=DatasetSpec(root="data/tiny_aloha_sim"),
                 tokenizer_path=str(TINY_TOKENIZER_PATH),
@@ -317,17 +317,11 @@ register(
 )
 
 
-def _sim_queries(spec, n: int = 8):
-    if not isinstance(spec, PriorVLAConfig):
-        return spec
-    return dataclasses.replace(spec, n_sq=min(spec.n_sq, n), n_mq=min(spec.n_mq, n), n_aq=min(spec.n_aq, n))
-
-
 for _variant in variants.VARIANTS:
     register(
         TrainConfig(
             name=f"{_variant}_sim",
-            model=_sim_queries(_spec(_variant, SIM_BASE)),
+            model=_capped_queries(_spec(_variant, SIM_BASE), 8),
             data=dataclasses.replace(_SIM_DATA, dataset=DatasetSpec(root=SIM_ADAPT_DATA), base_checkpoint_dir=SIM_BASE_DIR),
             loader=LoaderConfig(global_batch_size=16, augment=True, num_workers=1),
             optimizer=OptimizerConfig(peak_lr=2e-4, decay_lr=2e-5, warmup_steps=50, decay_steps=600, weight_decay=1e-4),
