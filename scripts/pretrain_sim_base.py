@@ -67,7 +67,7 @@ def main(
     """
     from priorvla_jax.data.compute_norm_stats import compute_norm_stats
     from priorvla_jax.data.lerobot_source import DatasetSpec
-    from priorvla_jax.sim import demos
+    from priorvla_jax.sim import demos, scenes
     from priorvla_jax.training import config as config_lib
     from priorvla_jax.training.checkpoints import experiment_dir, saved_steps
     from priorvla_jax.training.trainer import train
@@ -84,7 +84,7 @@ def main(
     t0 = time.perf_counter()
     h, w = config.base.image_resolution
     print(f"[1/4] Hard train-pool demos, {episodes_per_task} per task -> {root}")
-    demos.generate(root, tasks=("transfer_cube", "insertion"), mode="hard", pool="train",
+    demos.generate(root, tasks=scenes.TASKS, mode="hard", pool="train",
                    num_episodes=episodes_per_task, start_seed=0, height=h, width=w)
     stats = config.data.norm_stats_file()
     if not stats.is_file():
@@ -98,9 +98,7 @@ def main(
     last = saved_steps(result["exp_dir"])[-1]
     metrics = [json.loads(line) for line in (result["exp_dir"] / "metrics.jsonl").read_text().splitlines() if line.strip()]
     info = json.loads((root / "meta" / "info.json").read_text())
-    staging = root.parent / f"{root.name}.staging"
-    seeds = {task: sorted(int(p.stem.rsplit("_", 1)[1]) for p in staging.glob(f"{task}_seed_*.npz"))
-             for task in ("transfer_cube", "insertion")}
+    seeds = {task: demos.staged_seeds(root, task) for task in scenes.TASKS}
     made = {
         "config": config.name,
         "model": dataclasses.asdict(config.base),

@@ -32,7 +32,7 @@ def main(episodes_per_task: int = 10, steps: int | None = None, config_name: str
     dataset_root: where the demos go (default: the config's, data/aloha_sim_easy_adapt).
     """
     from priorvla_jax.data.lerobot_source import DatasetSpec
-    from priorvla_jax.sim import demos
+    from priorvla_jax.sim import demos, scenes
     from priorvla_jax.training import config as config_lib
     from priorvla_jax.training.checkpoints import experiment_dir, saved_steps
     from priorvla_jax.training.trainer import train
@@ -51,7 +51,7 @@ def main(episodes_per_task: int = 10, steps: int | None = None, config_name: str
     t0 = time.perf_counter()
     h, w = config.base.image_resolution
     print(f"[1/2] Easy demos, {episodes_per_task} per task -> {root}")
-    demos.generate(root, tasks=("transfer_cube", "insertion"), mode="easy", num_episodes=episodes_per_task,
+    demos.generate(root, tasks=scenes.TASKS, mode="easy", num_episodes=episodes_per_task,
                    start_seed=START_SEED, height=h, width=w)
     exp = experiment_dir(config.checkpoint_dir, config.name, exp_name)
     print(f"[2/2] adapting {base} with {config.name} for {config.num_train_steps} steps -> {exp}")

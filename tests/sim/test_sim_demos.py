@@ -47,7 +47,7 @@ def test_dataset_contents_and_resume(demo_root, capsys):
     assert sorted(tasks) == sorted(["Transfer the cube.", "Insert the peg into the socket."])
     assert info["features"]["observation.images.cam_high"]["shape"] == [32, 32, 3]
     assert info["features"]["action"]["shape"] == [14]
-    staging = demo_root.parent / f"{demo_root.name}.staging"
+    staging = demos.staging_dir(demo_root)
     for task in TASKS:
         staged = demos.stage_path(staging, task, 0)
         assert bool(np.load(staged)["success"]), task

@@ -18,8 +18,18 @@ import numpy as np
 FPS = 50
 
 
+def staging_dir(root: pathlib.Path) -> pathlib.Path:
+    """Where the finished seeds of the dataset at `root` are staged."""
+    return root.parent / f"{root.name}.staging"
+
+
 def stage_path(staging: pathlib.Path, task: str, seed: int) -> pathlib.Path:
     return staging / f"{task}_seed_{seed:010d}.npz"
+
+
+def staged_seeds(root: pathlib.Path, task: str) -> list[int]:
+    """The seeds of `task` simulated for the dataset at `root` (successes and failures), sorted."""
+    return sorted(int(p.stem.rsplit("_", 1)[1]) for p in staging_dir(root).glob(f"{task}_seed_*.npz"))
 
 
 def _save_staged(path: pathlib.Path, ep) -> None:
@@ -71,12 +81,19 @@ def generate(
     """Write the dataset at `root` (no work if it is complete). Returns root.
 
     Args:
-      tasks: "transfer_cube" and/or "insertion"; each gets num_episodes successes, its default prompt.
+      root: dataset folder to write (must not exist yet, unless it is a finished run's output).
+      tasks: "transfer_cube" and/or "insertion"; each episode carries its task's prompt.
       mode: "easy" (stock scene) or "hard" (randomised, RoboTwin-2.0-style).
       pool: Hard's appearance pool: "train" for demos, "eval" for out-of-distribution evaluation.
       num_episodes: successful episodes to keep per task.
-      start_seed: first seed of every task; seeds are consecutive.
+      start_seed: first seed of every task; seeds are consecutive (keep them below the evaluation seeds,
+        10000+).
       max_attempts: seeds tried per task at most (default 2 x num_episodes).
+      height: camera image height.
+      width: camera image width.
+      cameras: which of cam_high, cam_left_wrist, cam_right_wrist to record.
+      repo_id: LeRobot repo id in the dataset's metadata.
+      progress: show a progress bar per task.
     """
     from tqdm import tqdm
 
@@ -95,7 +112,7 @@ def generate(
         raise ValueError(f"tasks must be distinct names from {scenes.TASKS}, got {tasks}")
     configs = {task: env_lib.SimConfig(task=task, cameras=tuple(cameras), height=height, width=width,
                                        scene=scenes.SceneConfig(mode=mode, pool=pool)) for task in tasks}
-    staging = out.parent / f"{out.name}.staging"
+    staging = staging_dir(out)
     staging.mkdir(parents=True, exist_ok=True)
     settings = {"tasks": list(tasks), "mode": mode, "pool": pool, "height": height, "width": width,
                 "cameras": list(cameras), "start_seed": start_seed}
