@@ -224,3 +224,56 @@ def test_overrides_reach_the_config(capsys):
 
     train_entry.main(["train.py", "priorvla_tiny", "--model.n-sq", "3", "--dry-run"])
     assert "scene_queries            scene_queries        2   float32              96" in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def lerobot_config(tmp_path_factory, tiny_dataset):
+    """priorvla_tiny on the tiny LeRobot dataset (libero layout) with its norm stats, two loader threads
+    and augmentation: the real pipeline the pipelined loop prefetches from."""
+    from priorvla_jax.data.compute_norm_stats import compute_norm_stats
+    from priorvla_jax.data.lerobot_source import DatasetSpec
+
+    base = config_lib.get_config("priorvla_tiny_libero")
+    assets = tmp_path_factory.mktemp("assets")
+    data = dataclasses.replace(base.data, dataset=DatasetSpec(root=str(tiny_dataset.root)), repack=tiny_dataset.repack,
+                               assets_dir=str(assets))
+    compute_norm_stats(data, progress=False)
+    loader = dataclasses.replace(base.loader, num_workers=2, worker_type="thread", prefetch=3, augment=True)
+    return dataclasses.replace(base, data=data, loader=loader)
+
+
+def test_pipelined_loop_equals_the_synchronous_loop_bit_for_bit_across_a_resume(tmp_path, tiny_params, lerobot_config):
+    """Prefetched batches on loader threads, lagged metric reads: the same losses and parameters as the
+    synchronous loop, straight and when stopped after 2 steps and resumed."""
+    kw = dict(checkpoint_dir=str(tmp_path / "ckpt"), log_interval=1, save_interval=2, num_train_steps=4)
+    sync_cfg = dataclasses.replace(lerobot_config, exp_name="sync", pipelined_loop=False, **kw)
+    pipe_cfg = dataclasses.replace(lerobot_config, exp_name="pipe", pipelined_loop=True, **kw)
+    sync = trainer.train(sync_cfg, params=tiny_params, progress=False)
+    first = trainer.train(pipe_cfg, params=tiny_params, progress=False, stop_after=2)
+    assert first["step"] == 2
+    resumed = trainer.train(pipe_cfg, params=tiny_params, progress=False, resume=True)
+    assert resumed["step"] == 4
+    losses = lambda r: [m["loss"] for m in r["metrics"]]  # noqa: E731
+    assert losses(first) + losses(resumed) == losses(sync)
+    assert len(set(losses(sync))) == 4  # the steps differ (not one batch repeated)
+    for path, x in sync["state"].trainable.items():
+        np.testing.assert_array_equal(np.asarray(resumed["state"].trainable[path]), np.asarray(x), err_msg=path)
+
+
+@pytest.mark.parametrize("pipelined", [True, False])
+def test_non_finite_loss_is_caught_at_its_step_with_and_without_the_pipeline(tmp_path, tiny_params, pipelined):
+    """The pipelined loop reads the finite flag one step late; it still names step 4 and saves no
+    checkpoint at or after it (save_interval 5 would have saved step 5)."""
+    cfg = tiny_config(tmp_path, num_train_steps=8, save_interval=5, log_interval=100, pipelined_loop=pipelined)
+
+    class PoisonedSource(sources.SyntheticSource):
+        def batch_at(self, step):
+            batch = super().batch_at(step)
+            if step == 4:
+                batch["actions"] = np.full_like(batch["actions"], np.inf)
+            return batch
+
+    with pytest.raises(trainer.NonFiniteError, match="at step 4"):
+        trainer.train(cfg, source=PoisonedSource(cfg.base, 8, seed=0), params=tiny_params, progress=False)
+    exp_dir = checkpoints.experiment_dir(cfg.checkpoint_dir, cfg.name, cfg.exp_name)
+    assert checkpoints.saved_steps(exp_dir) == []

@@ -139,10 +139,10 @@ class DataLoader:
         return self._finish(step, self._builder.build(self.indices_at(step)))
 
     def _submit(self, step: int) -> concurrent.futures.Future:
-        indices = self.indices_at(step)
+        """Process workers build the uint8 batch (finished here); thread workers also finish it."""
         if self.config.worker_type == "process":
-            return self._pool.submit(_build_in_worker, indices)
-        return self._pool.submit(self._builder.build, indices)
+            return self._pool.submit(_build_in_worker, self.indices_at(step))
+        return self._pool.submit(self.batch_at, step)
 
     def _ensure_pool(self) -> None:
         if self._pool is not None:
@@ -181,7 +181,7 @@ class DataLoader:
             if not in_flight:
                 return
             step, future = in_flight.popleft()
-            yield self._finish(step, future.result())
+            yield self._finish(step, future.result()) if self.config.worker_type == "process" else future.result()
 
     def close(self) -> None:
         if self._pool is not None:

@@ -76,6 +76,10 @@ class TrainConfig:
     wandb_enabled: bool = False
     # pi0.5 loss as openpi: mean over every step; True: mean over non-padded chunk steps only.
     mask_padded_actions: bool = False
+    # Overlap data and compute: iterate the loader's prefetched batches, put the next batch on the device
+    # while a step runs and read metrics lagged (finite check) or at log/save steps. False: the synchronous
+    # loop (batch_at between steps, metrics read every step), kept for scripts/benchmark_training.py.
+    pipelined_loop: bool = True
 
     @property
     def base(self) -> Pi05Config:

@@ -92,8 +92,9 @@ class LeRobotBatches:
     def batch_at(self, step: int) -> dict:
         return self.loader.batch_at(step)
 
-    def iterate(self, start_step: int):
-        return self.loader.iterate(start_step)
+    def iterate(self, start_step: int, num_steps: int | None = None):
+        """Batches of start_step, start_step + 1, ... from the loader's workers, `prefetch` steps ahead."""
+        return self.loader.iterate(start_step, num_steps)
 
     def norm_stats_json(self) -> str | None:
         path = self.data_config.norm_stats_file()

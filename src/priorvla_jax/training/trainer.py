@@ -215,7 +215,8 @@ def train(
     (exp_dir / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2, default=str))
     model = config.build_model()
     mesh = sharding.make_mesh(config.fsdp_devices, devices)
-    source = make_source(config) if source is None else source
+    owns_source = source is None
+    source = make_source(config) if owns_source else source
     assets = {}
     stats = source.norm_stats_json()
     if stats is not None:
@@ -246,46 +247,79 @@ def train(
     wandb_run = _init_wandb(config) if config.wandb_enabled else None
     bar = _progress(start, config.num_train_steps, progress)
     t_last, steps_since = time.perf_counter(), 0
-    with (exp_dir / "metrics.jsonl").open("a") as metrics_file:
-        for step in range(start, end):
-            batch = sharding.global_batch(source.batch_at(step), mesh)
-            state, metrics = step_fn(state, batch)
-            loss, grad_norm = float(metrics["loss"]), float(metrics["grad_norm"])
-            if not (math.isfinite(loss) and math.isfinite(grad_norm)):
-                raise NonFiniteError(
-                    f"non-finite {'loss' if not math.isfinite(loss) else 'gradient norm'} at step {step} "
-                    f"(loss {loss}, grad norm {grad_norm}); stopped, the last checkpoint in {exp_dir} is intact"
-                )
-            steps_since += 1
-            done_steps = step + 1
-            if done_steps % config.log_interval == 0 or done_steps == end:
-                now = time.perf_counter()
-                record = {
-                    "step": done_steps,
-                    "loss": loss,
-                    "grad_norm": grad_norm,
-                    "lr": float(metrics["lr"]),
-                    "steps_per_s": steps_since / max(now - t_last, 1e-9),
-                }
-                t_last, steps_since = now, 0
-                metrics_file.write(json.dumps(record) + "\n")
-                metrics_file.flush()
-                logged.append(record)
-                if wandb_run is not None:
-                    wandb_run.log(record, step=done_steps)
-            if bar is not None:
-                bar.set_postfix(loss=f"{loss:.4f}", grad=f"{grad_norm:.3f}", lr=f"{float(metrics['lr']):.2e}")
-                bar.update(1)
-            if done_steps % config.save_interval == 0 or done_steps == config.num_train_steps:
-                checkpoints.save(
-                    exp_dir, done_steps, params=served_params(state), train_state=_resume_payload(state), assets=assets
-                )
-                checkpoints.apply_keep_policy(exp_dir, keep_period=config.keep_period, keep_from=config.keep_from)
+    batches = _host_batches(source, start, end, pipelined=config.pipelined_loop)
+    try:
+        with (exp_dir / "metrics.jsonl").open("a") as metrics_file:
+            # Pipelined: the next batch is built (loader workers) and put on the device while the current
+            # step runs, and metrics are read lagged by one step (only the finite flag) or at log and save
+            # steps, so the Python loop never waits for a step it has just dispatched.
+            next_batch = sharding.global_batch(next(batches), mesh) if start < end else None
+            pending = None  # (step, metrics) of the last step whose finite flag is still unread
+            for step in range(start, end):
+                state, metrics = step_fn(state, next_batch)
+                if step + 1 < end:
+                    next_batch = sharding.global_batch(next(batches), mesh)
+                if config.pipelined_loop and pending is not None:
+                    _check_finite(*pending, exp_dir)
+                pending = (step, metrics)
+                done_steps = step + 1
+                steps_since += 1
+                log_now = done_steps % config.log_interval == 0 or done_steps == end
+                save_now = done_steps % config.save_interval == 0 or done_steps == config.num_train_steps
+                if not config.pipelined_loop or log_now or save_now:
+                    _check_finite(*pending, exp_dir)
+                    pending = None
+                if log_now:
+                    now = time.perf_counter()
+                    record = {k: float(v) for k, v in jax.device_get(
+                        {"loss": metrics["loss"], "grad_norm": metrics["grad_norm"], "lr": metrics["lr"]}).items()}
+                    record = {"step": done_steps, **record, "steps_per_s": steps_since / max(now - t_last, 1e-9)}
+                    t_last, steps_since = now, 0
+                    metrics_file.write(json.dumps(record) + "\n")
+                    metrics_file.flush()
+                    logged.append(record)
+                    if wandb_run is not None:
+                        wandb_run.log(record, step=done_steps)
+                    if bar is not None:
+                        bar.set_postfix(loss=f"{record['loss']:.4f}", grad=f"{record['grad_norm']:.3f}",
+                                        lr=f"{record['lr']:.2e}")
+                if bar is not None:
+                    bar.update(1)
+                if save_now:
+                    checkpoints.save(
+                        exp_dir, done_steps, params=served_params(state), train_state=_resume_payload(state), assets=assets
+                    )
+                    checkpoints.apply_keep_policy(exp_dir, keep_period=config.keep_period, keep_from=config.keep_from)
+            if pending is not None:
+                _check_finite(*pending, exp_dir)
+    finally:
+        batches.close()
+        if owns_source:
+            source.close()
     if bar is not None:
         bar.close()
     if wandb_run is not None:
         wandb_run.finish()
     return {"exp_dir": exp_dir, "step": int(state.step), "metrics": logged, "state": state}
+
+
+def _host_batches(source, start: int, end: int, *, pipelined: bool):
+    """The host batches of steps start..end-1: the source's prefetching `iterate` (loader workers) when it
+    has one and the loop is pipelined, else `batch_at` step by step. Both give the same (seed, step)-pure
+    batches."""
+    if pipelined and hasattr(source, "iterate"):
+        return source.iterate(start, end - start)
+    return (source.batch_at(step) for step in range(start, end))
+
+
+def _check_finite(step: int, metrics: dict, exp_dir: pathlib.Path) -> None:
+    """Reads the step's loss and gradient norm (waits for that step only) and stops on a non-finite one."""
+    loss, grad_norm = (float(x) for x in jax.device_get((metrics["loss"], metrics["grad_norm"])))
+    if not (math.isfinite(loss) and math.isfinite(grad_norm)):
+        raise NonFiniteError(
+            f"non-finite {'loss' if not math.isfinite(loss) else 'gradient norm'} at step {step} "
+            f"(loss {loss}, grad norm {grad_norm}); stopped, the last checkpoint in {exp_dir} is intact"
+        )
 
 
 def _progress(start: int, total: int, enabled: bool):
