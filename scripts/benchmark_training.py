@@ -3,6 +3,13 @@
     python scripts/benchmark_training.py                       # CPU: tiny configs, step-time ratio
     python scripts/benchmark_training.py --memory-only --base-config robotwin_standard --batch 32
                                                                # full size: compiled memory, no allocation
+    python scripts/benchmark_training.py --loop                # the whole training loop on the sim demos:
+                                                               # synchronous vs pipelined steps/s
+
+Loop: `trainer.train` on the real LeRobot pipeline (the pretraining demos, data/aloha_sim_hard_train, and
+their norm stats) for pi05_sim_base (batch 32) and priorvla_sim (batch 16, random init: only speed is
+measured), once with `pipelined_loop=False` (batches built between steps, metrics read every step) and once
+pipelined, alternating, steps/s over the steps after the first log window (compilation excluded).
 
 Step time: both train steps compiled, then timed alternately (median of repeats) on the same synthetic
 batch. Memory: ahead-of-time compilation of the full-size step on abstract inputs (`jax.eval_shape`
@@ -86,12 +93,61 @@ def compiled_memory(cfg: config_lib.TrainConfig, batch: int) -> dict[str, float]
     }
 
 
+def _loop_config(name: str, batch: int, steps: int, warmup: int, pipelined: bool, root: str, assets: str,
+                 workers: int | None, worker_type: str | None, tmp: str) -> config_lib.TrainConfig:
+    from priorvla_jax.data.lerobot_source import DatasetSpec
+
+    cfg = config_lib.get_config(name)
+    loader = dataclasses.replace(cfg.loader, global_batch_size=batch)
+    if workers is not None:
+        loader = dataclasses.replace(loader, num_workers=workers)
+    if worker_type is not None:
+        loader = dataclasses.replace(loader, worker_type=worker_type)
+    data = dataclasses.replace(cfg.data, dataset=DatasetSpec(root=root), base_checkpoint_dir=None, assets_dir=assets)
+    return dataclasses.replace(cfg, data=data, loader=loader, pipelined_loop=pipelined, num_train_steps=warmup + steps,
+                               log_interval=warmup, save_interval=10**9, checkpoint_dir=tmp,
+                               exp_name=f"{'pipe' if pipelined else 'sync'}", ema_decay=cfg.ema_decay)
+
+
+LOOP_CONFIGS = {"pi05_sim_base": 32, "priorvla_sim": 16}
+
+
+def loop_throughput(steps: int, warmup: int, repeats: int, root: str, assets: str, workers: int | None,
+                    worker_type: str | None, names: tuple[str, ...] = tuple(LOOP_CONFIGS)) -> dict:
+    """{config: {"sync": [steps/s], "pipelined": [steps/s]}} of whole training loops on the sim demos."""
+    import tempfile
+
+    out = {}
+    for name in names:
+        batch = LOOP_CONFIGS[name]
+        params = jax.jit(config_lib.get_config(name).build_model().init)(jax.random.key(0))
+        out[name] = {"sync": [], "pipelined": []}
+        for _ in range(repeats):
+            for pipelined in (False, True):
+                with tempfile.TemporaryDirectory() as tmp:
+                    cfg = _loop_config(name, batch, steps, warmup, pipelined, root, assets, workers, worker_type, tmp)
+                    # A copy per run: the step donates the state, and with it the arrays it started from.
+                    res = trainer.train(cfg, params=jax.tree.map(jnp.copy, params), progress=False, overwrite=True)
+                rate = res["metrics"][-1]["steps_per_s"]
+                out[name]["pipelined" if pipelined else "sync"].append(rate)
+                print(f"  {name:<14} batch {batch:>2} {'pipelined' if pipelined else 'sync':<9} {rate:6.3f} steps/s")
+    return out
+
+
 def main(
     base_config: str = "tiny",
     batch: int = 8,
     repeats: int = 10,
     memory_only: bool = False,
     json_out: str | None = None,
+    loop: bool = False,
+    loop_steps: int = 30,
+    loop_warmup: int = 5,
+    loop_root: str = config_lib.SIM_PRETRAIN_DATA,
+    loop_assets: str = "assets/pi05_sim_base",
+    loop_workers: int | None = None,
+    loop_worker_type: str | None = None,
+    loop_configs: tuple[str, ...] = tuple(LOOP_CONFIGS),
 ) -> None:
     """Args:
     base_config: the config-name suffix shared by `pi05_full_<x>` and `priorvla_<x>` (tiny, robotwin_standard).
@@ -99,7 +155,31 @@ def main(
     repeats: timed steps per model after warm-up.
     memory_only: skip timing; report compiled memory (use at full size).
     json_out: also write the figures as JSON here.
+    loop: benchmark the whole training loop on the sim demos instead (synchronous vs pipelined).
+    loop_steps: timed steps per loop run (after the warm-up window).
+    loop_warmup: steps of the first log window (compilation), not timed.
+    loop_root: the LeRobot dataset the loops read.
+    loop_assets: the folder with that dataset's `trossen/norm_stats.json`.
+    loop_workers: loader workers (default: the configs').
+    loop_worker_type: "thread" or "process" (default: the configs').
+    loop_configs: which of pi05_sim_base (batch 32) and priorvla_sim (batch 16) to run.
     """
+    if loop:
+        import os
+
+        print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+        rates = loop_throughput(loop_steps, loop_warmup, repeats, loop_root, loop_assets, loop_workers, loop_worker_type,
+                                loop_configs)
+        result = {"loop_steps_per_s": rates, "workers": loop_workers, "worker_type": loop_worker_type,
+                  "xla_flags": os.environ.get("XLA_FLAGS", "")}
+        for name, r in rates.items():
+            ratio = statistics.median(r["pipelined"]) / statistics.median(r["sync"])
+            result.setdefault("ratio", {})[name] = ratio
+            print(f"  {name}: pipelined / synchronous steps/s = {ratio:.2f}")
+        if json_out:
+            with open(json_out, "w") as f:
+                json.dump(result, f, indent=2)
+        return
     cfgs = _configs(base_config, batch)
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), configs *_{base_config}, batch {batch}")
     result: dict = {"base_config": base_config, "batch": batch, "device": jax.devices()[0].device_kind}
