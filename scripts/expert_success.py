@@ -2,6 +2,7 @@
 
     python scripts/expert_success.py --num-seeds 50
     python scripts/expert_success.py --modes hard --pool eval --start-seed 10000
+    python scripts/expert_success.py --noise 0.02          # noise-injected demos (as pretraining records them)
 """
 
 from __future__ import annotations
@@ -10,11 +11,13 @@ import time
 
 
 def main(
-    tasks: tuple[str, ...] = ("transfer_cube", "insertion"),
+    tasks: tuple[str, ...] = ("transfer_cube", "insertion", "transfer_cube_mirrored"),
     modes: tuple[str, ...] = ("easy", "hard"),
     pool: str = "train",
     num_seeds: int = 50,
     start_seed: int = 0,
+    noise: float = 0.0,
+    max_steps: int | None = None,
 ) -> None:
     """Args:
     tasks: which tasks.
@@ -22,16 +25,19 @@ def main(
     pool: Hard's appearance pool.
     num_seeds: consecutive seeds per task x mode.
     start_seed: the first seed.
+    noise: arm-joint noise (rad) added to the executed commands (experts.run_expert).
+    max_steps: episode length (default: the env's, 400).
     """
     from priorvla_jax.sim import env as env_lib
     from priorvla_jax.sim import evaluate, experts, scenes
 
     for task in tasks:
         for mode in modes:
-            env = env_lib.AlohaSimEnv(env_lib.SimConfig(task=task, cameras=(), scene=scenes.SceneConfig(mode=mode, pool=pool)))
+            env = env_lib.AlohaSimEnv(env_lib.SimConfig(task=task, cameras=(), scene=scenes.SceneConfig(mode=mode, pool=pool),
+                                                        max_steps=max_steps or env_lib.MAX_STEPS))
             t0, failed = time.perf_counter(), []
             for seed in range(start_seed, start_seed + num_seeds):
-                ep = experts.run_expert(env, seed)
+                ep = experts.run_expert(env, seed, noise=noise)
                 if not ep.success:
                     failed.append(f"{seed} (reward {ep.max_reward})")
             env.close()

@@ -1,14 +1,16 @@
 """Pretrain the simulated-ALOHA pi0.5 base that the README main job adapts, and export it.
 
 1. Hard train-pool demos of both tasks (TransferCube, Insertion), seeds 0, 1, ... per task (far below the
-   evaluation seeds, 10000+), to data/aloha_sim_hard_train (if missing; resumable);
+   evaluation seeds, 10000+), 400-step episodes rendered at 112x112, noise-injected (config.SIM_DEMO_NOISE),
+   to data/aloha_sim_hard_train (if missing; resumable; both cores simulate);
 2. their norm stats (if missing);
 3. the `pi05_sim_base` config (pi0.5 at 1.55M parameters, from random init) with the progress bar; rerunning
    resumes from the last checkpoint;
 4. export of the last checkpoint to pretrained/pi05_sim_base/: params/ (float32 Orbax, openpi's layout),
    assets/trossen/norm_stats.json and made.json (the recipe, the demo seeds and the final loss).
 
-    python scripts/pretrain_sim_base.py [--episodes-per-task 50] [--steps 4000]
+    python scripts/pretrain_sim_base.py [--episodes-per-task 100] [--steps 20000]
+    python scripts/pretrain_sim_base.py --export-only     # export the last checkpoint of a run in progress
 
 Evaluate the export with serve_policy.py + scripts/evaluate.py (docs/sim.md gives the commands).
 """
@@ -23,7 +25,7 @@ import time
 
 CONFIG = "pi05_sim_base"
 EXP_NAME = "pretrain"
-MAX_EXPORT_BYTES = 20 * 2**20
+MAX_EXPORT_BYTES = 25 * 2**20
 
 
 def dir_bytes(path: pathlib.Path) -> int:
@@ -31,7 +33,7 @@ def dir_bytes(path: pathlib.Path) -> int:
 
 
 def export(step_dir: pathlib.Path, out: pathlib.Path, made: dict) -> pathlib.Path:
-    """Copy a checkpoint's params/ and assets/ to `out` (replacing it) with made.json; at most 20 MB."""
+    """Copy a checkpoint's params/ and assets/ to `out` (replacing it) with made.json; at most 25 MB."""
     tmp = out.parent / f".{out.name}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -47,9 +49,21 @@ def export(step_dir: pathlib.Path, out: pathlib.Path, made: dict) -> pathlib.Pat
     return out
 
 
+def hardware() -> str:
+    """What trained it: the JAX device kind and, on the CPU, the core count."""
+    import os
+
+    import jax
+
+    dev = jax.devices()[0]
+    return f"{dev.device_kind} ({jax.default_backend()}, {os.cpu_count()} host cores)"
+
+
 def main(
-    episodes_per_task: int = 50,
+    episodes_per_task: int = 100,
     steps: int | None = None,
+    export_only: bool = False,
+    demo_workers: int = 2,
     dataset_root: str | None = None,
     out: str | None = None,
     exp_name: str = EXP_NAME,
@@ -59,6 +73,8 @@ def main(
     """Args:
     episodes_per_task: successful Hard train-pool demos per task.
     steps: training steps (default: the config's).
+    export_only: skip demos and training; export the last checkpoint of the run (e.g. while it trains).
+    demo_workers: simulator processes for the demos.
     dataset_root: where the demos go (default: the config's, data/aloha_sim_hard_train).
     out: export folder (default: the config's base folder, pretrained/pi05_sim_base).
     exp_name: experiment name under checkpoints/pi05_sim_base/.
@@ -82,30 +98,38 @@ def main(
     )
     out_dir = pathlib.Path(out or config_lib.SIM_BASE_DIR)
     t0 = time.perf_counter()
-    h, w = config.base.image_resolution
-    print(f"[1/4] Hard train-pool demos, {episodes_per_task} per task -> {root}")
-    demos.generate(root, tasks=scenes.TASKS, mode="hard", pool="train",
-                   num_episodes=episodes_per_task, start_seed=0, height=h, width=w)
-    stats = config.data.norm_stats_file()
-    if not stats.is_file():
-        print(f"[2/4] norm stats -> {stats}")
-        compute_norm_stats(config.data)
-    else:
-        print(f"[2/4] norm stats found at {stats}")
+    h, w = config_lib.SIM_DEMO_SIZE
     exp = experiment_dir(config.checkpoint_dir, config.name, exp_name)
-    print(f"[3/4] training {config.name} for {config.num_train_steps} steps -> {exp}")
-    result = train(config, resume=bool(saved_steps(exp)))
-    last = saved_steps(result["exp_dir"])[-1]
-    metrics = [json.loads(line) for line in (result["exp_dir"] / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    if not export_only:
+        print(f"[1/4] Hard train-pool demos, {episodes_per_task} per task -> {root}")
+        demos.generate(root, tasks=scenes.BASE_TASKS, mode="hard", pool="train", num_episodes=episodes_per_task,
+                       start_seed=0, height=h, width=w, noise=config_lib.SIM_DEMO_NOISE, workers=demo_workers)
+        stats = config.data.norm_stats_file()
+        if not stats.is_file():
+            print(f"[2/4] norm stats -> {stats}")
+            compute_norm_stats(config.data)
+        else:
+            print(f"[2/4] norm stats found at {stats}")
+        print(f"[3/4] training {config.name} for {config.num_train_steps} steps -> {exp}")
+        train(config, resume=bool(saved_steps(exp)))
+    if not saved_steps(exp):
+        raise FileNotFoundError(f"no checkpoint in {exp} to export: run without --export-only first")
+    last = saved_steps(exp)[-1]
+    metrics = [json.loads(line) for line in (exp / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    metrics = [m for m in metrics if m["step"] <= last]
     info = json.loads((root / "meta" / "info.json").read_text())
-    seeds = {task: demos.staged_seeds(root, task) for task in scenes.TASKS}
+    seeds = {task: demos.staged_seeds(root, task) for task in scenes.BASE_TASKS}
+    demo_settings = json.loads((demos.staging_dir(root) / "settings.json").read_text())
     made = {
         "config": config.name,
         "model": dataclasses.asdict(config.base),
         "recipe": "pi0.5 from random init, full training (scripts/pretrain_sim_base.py)",
         "data": {"root": str(root), "mode": "hard", "pool": "train", "episodes": info["total_episodes"],
                  "frames": info["total_frames"], "seeds_tried": {t: [s[0], s[-1]] for t, s in seeds.items() if s},
-                 "image_size": [h, w]},
+                 "image_size": [h, w], "episode_steps": demo_settings["max_steps"], "noise": demo_settings["noise"]},
+        "discrete_state_input": config.data.discrete_state_input,
+        "hardware": hardware(),
+        "num_train_steps": config.num_train_steps,
         "steps": last,
         "batch_size": config.loader.global_batch_size,
         "optimizer": dataclasses.asdict(config.optimizer),
@@ -114,7 +138,7 @@ def main(
         "params": "EMA weights, float32",
     }
     print(f"[4/4] exporting step {last} -> {out_dir}")
-    export(result["exp_dir"] / str(last), out_dir, made)
+    export(exp / str(last), out_dir, made)
     print(f"done in {time.perf_counter() - t0:.0f} s: {out_dir} ({dir_bytes(out_dir) / 2**20:.1f} MB)")
     return out_dir
 

@@ -49,15 +49,15 @@ def main(episodes_per_task: int = 10, steps: int | None = None, config_name: str
         raise FileNotFoundError(f"the pretrained sim base was looked for at {base}/params; it ships with the "
                                 f"repository (make it anew with scripts/pretrain_sim_base.py)")
     t0 = time.perf_counter()
-    h, w = config.base.image_resolution
+    h, w = config_lib.SIM_DEMO_SIZE
     print(f"[1/2] Easy demos, {episodes_per_task} per task -> {root}")
-    demos.generate(root, tasks=scenes.TASKS, mode="easy", num_episodes=episodes_per_task,
-                   start_seed=START_SEED, height=h, width=w)
+    demos.generate(root, tasks=scenes.BASE_TASKS, mode="easy", num_episodes=episodes_per_task,
+                   start_seed=START_SEED, height=h, width=w, workers=2)
     exp = experiment_dir(config.checkpoint_dir, config.name, exp_name)
     print(f"[2/2] adapting {base} with {config.name} for {config.num_train_steps} steps -> {exp}")
     result = train(config, resume=bool(saved_steps(exp)))
     ckpt = result["exp_dir"] / str(saved_steps(result["exp_dir"])[-1])
-    k = config.base.action_horizon // 2
+    k = config_lib.SIM_EXECUTE_STEPS
     print(f"done in {time.perf_counter() - t0:.0f} s: checkpoint {ckpt}")
     print("serve it:")
     print(f"  python serve_policy.py --config {config.name} --checkpoint {ckpt} --param-dtype float32 --port 8000")

@@ -17,7 +17,7 @@ EVAL_SEEDS_FROM = 10_000  # scripts/evaluate.py's default seeds start here
 def test_base_is_in_the_repository_and_small():
     assert (BASE / "params").is_dir(), f"the sim base must ship at {BASE}"
     size = sum(p.stat().st_size for p in BASE.rglob("*") if p.is_file())
-    assert size <= 20 * 2**20, f"{BASE} is {size / 2**20:.1f} MB"
+    assert size <= 25 * 2**20, f"{BASE} is {size / 2**20:.1f} MB"
 
 
 def test_made_json_describes_hard_train_pool_pretraining_disjoint_from_evaluation():
@@ -27,6 +27,20 @@ def test_made_json_describes_hard_train_pool_pretraining_disjoint_from_evaluatio
     assert set(made["data"]["seeds_tried"]) == {"transfer_cube", "insertion"}
     assert all(hi < EVAL_SEEDS_FROM for _, hi in made["data"]["seeds_tried"].values())
     assert made["steps"] >= 1000 and np.isfinite(made["final_loss"])
+
+
+def test_made_json_is_the_recipe_of_the_registered_config():
+    """The shipped base's model is exactly the `pi05_sim_base` config's, with its prompt format and the
+    demos' episode length and resolution the sim configs assume."""
+    import dataclasses
+
+    made = json.loads((BASE / "made.json").read_text())
+    config = config_lib.get_config("pi05_sim_base")
+    assert made["model"] == json.loads(json.dumps(dataclasses.asdict(config.base)))
+    assert made["discrete_state_input"] is config.data.discrete_state_input is True
+    assert made["data"]["image_size"] == list(config_lib.SIM_DEMO_SIZE)
+    assert made["data"]["episode_steps"] == 400 and made["batch_size"] == config.loader.global_batch_size
+    assert made["optimizer"] == json.loads(json.dumps(dataclasses.asdict(config.optimizer)))
 
 
 def test_params_restore_with_the_configs_shapes_and_norm_stats_fit_aloha():
@@ -51,16 +65,16 @@ def base_policy():
 
 @pytest.mark.parametrize("task", ["transfer_cube", "insertion"])
 def test_base_predicts_the_experts_chunks_on_a_held_out_episode(base_policy, make_env, task):
-    """On a Hard train-pool episode it never saw (seed 900), the base's 20-step chunks are far closer to the
-    scripted expert's next 20 actions than holding the current joints still."""
+    """On a Hard train-pool episode it never saw (seed 900), the base's chunks are far closer to the
+    scripted expert's next H actions than holding the current joints still."""
     from priorvla_jax.sim import experts
 
-    env = make_env(task=task, mode="hard", size=56)
+    env = make_env(task=task, mode="hard", size=config_lib.SIM_DEMO_SIZE[0])
     ep = experts.run_expert(env, 900)
     assert ep.success
     horizon = base_policy.train_config.base.action_horizon
     err_model, err_hold = [], []
-    for t in range(0, 240, 20):
+    for t in range(0, 350, 25):
         request = {"state": ep.states[t], "images": {c: v[t] for c, v in ep.images.items()}, "prompt": ep.prompt,
                    "noise_seed": t}
         chunk = base_policy.infer(request)["actions"]

@@ -40,7 +40,7 @@ def test_dataset_contents_and_resume(demo_root, capsys):
     import json
 
     info = json.loads((demo_root / "meta" / "info.json").read_text())
-    assert info["total_episodes"] == 2 and info["total_frames"] == 600 and info["fps"] == 50
+    assert info["total_episodes"] == 2 and info["total_frames"] == 800 and info["fps"] == 50
     import pandas as pd  # LeRobot v3.0 keeps the task table in meta/tasks.parquet, indexed by the prompt
 
     tasks = list(pd.read_parquet(demo_root / "meta" / "tasks.parquet").index)
@@ -61,3 +61,21 @@ def test_dataset_contents_and_resume(demo_root, capsys):
     with pytest.raises(ValueError, match="other settings"):
         shutil.rmtree(demo_root)
         demos.generate(demo_root, tasks=TASKS, mode="easy", num_episodes=1, height=32, width=32, progress=False)
+
+
+def test_worker_processes_keep_the_same_seeds_and_episodes(tmp_path):
+    """Two simulator processes stage the same episodes (bit for bit) as one, and keep the same seeds: the
+    first num_episodes successes in seed order. Short 30-step episodes keep it fast."""
+    kw = dict(tasks=("transfer_cube",), mode="hard", num_episodes=2, height=16, width=16, cameras=("cam_high",),
+              progress=False, max_steps=30, noise=0.01)
+    # 30 steps never reach success: every seed fails, so both runs try max_attempts seeds and keep none.
+    for workers, name in ((1, "one"), (2, "two")):
+        with pytest.raises(RuntimeError, match="no successful transfer_cube episode in seeds 0..2"):
+            demos.generate(tmp_path / name, max_attempts=3, workers=workers, **kw)
+    for seed in range(3):
+        a = np.load(demos.stage_path(demos.staging_dir(tmp_path / "one"), "transfer_cube", seed))
+        b = np.load(demos.stage_path(demos.staging_dir(tmp_path / "two"), "transfer_cube", seed))
+        np.testing.assert_array_equal(a["states"], b["states"])
+        np.testing.assert_array_equal(a["actions"], b["actions"])
+    with pytest.raises(ValueError, match="workers must be at least 1"):
+        demos.generate(tmp_path / "bad", workers=0, **kw)

@@ -55,7 +55,7 @@ def test_episode_cap_and_bad_inputs(make_env):
         env_lib.SimConfig(task="stack")
     with pytest.raises(ValueError, match="mode"):
         scenes.SceneConfig(mode="medium")
-    assert env_lib.SimConfig().max_steps == 300 and env_lib.CONTROL_DT == 0.02
+    assert env_lib.SimConfig().max_steps == 400 and env_lib.CONTROL_DT == 0.02
 
 
 def test_train_and_eval_pools_are_disjoint():
@@ -103,3 +103,25 @@ def test_hard_table_height_moves_objects(make_env):
         np.testing.assert_allclose(hard.object_poses()[:, 2] - easy.object_poses()[:, 2], dz)
         np.testing.assert_allclose(hard.object_poses()[:, :2], easy.object_poses()[:, :2])
         assert hard.model.body("table").pos[2] == pytest.approx(dz)
+
+
+def test_the_sim_prompt_with_state_fits_max_token_len_for_every_bin():
+    """pi0.5's "Task: ..., State: <14 bins>;\\nAction: " prompt of either task fits the sim configs'
+    max_token_len for every bin value (-1..255, the range discretize_state gives any real state) and for
+    random mixtures of them, so serving never meets a state whose prompt is too long."""
+    from priorvla_jax.training import config as config_lib
+
+    data = config_lib.get_config("pi05_sim_base").data
+    assert data.discrete_state_input and data.max_token_len == config_lib.get_config("priorvla_sim").base.max_token_len
+    tokenizer = data.make_tokenizer()
+    edges = np.linspace(-1, 1, 257)
+    values = np.concatenate([[-1.5], (edges[:-1] + edges[1:]) / 2, [1.5]])  # one state value per bin, -1..255
+    rng = np.random.default_rng(0)
+    longest = 0
+    for prompt in env_lib.PROMPTS.values():
+        states = [np.full(14, v) for v in values] + [rng.choice(values, 14) for _ in range(300)]
+        for state in states:
+            tokens, mask = tokenizer.tokenize(prompt, state)  # raises PromptTooLongError past max_token_len
+            longest = max(longest, int(mask.sum()))
+    assert longest <= data.max_token_len
+    assert longest >= data.max_token_len - 8  # and the limit is not far above what is needed

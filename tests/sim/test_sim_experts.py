@@ -23,7 +23,7 @@ def test_transfer_cube_expert_succeeds(make_env, mode):
     for seed in (0, 1):
         ep = experts.run_expert(env, seed)
         assert ep.success, (mode, seed, ep.max_reward)
-        assert ep.actions.shape == ep.states.shape == (300, 14)
+        assert ep.actions.shape == ep.states.shape == (400, 14)
 
 
 @pytest.mark.parametrize("mode", ["easy", "hard"])
@@ -40,3 +40,56 @@ def test_expert_plan_is_deterministic():
 
     s = scenes.sample_scene(scenes.SceneConfig(mode="hard"), 4, np.zeros((1, 2)))
     np.testing.assert_array_equal(experts.plan("transfer_cube", 4, s, 50), experts.plan("transfer_cube", 4, s, 50))
+
+
+def test_expert_starts_at_the_env_start_pose_without_a_jump(make_env):
+    """The recorded joints begin at START_ARM_POSE and move at most ~1 degree per step in the first 20
+    steps (a mocap start off the grippers' pose jumped the shoulders by ~0.6 rad in 4 steps)."""
+    from priorvla_jax.sim import env as env_lib
+
+    start = env_lib.START_ARM_POSE
+    start14 = np.concatenate([start[:6], [0.0], start[8:14], [0.0]])
+    for task in ("transfer_cube", "insertion"):
+        env = make_env(task=task, mode="hard", cameras=())
+        ep = experts.run_expert(env, 3)
+        arms = experts.ARM_JOINTS
+        np.testing.assert_allclose(ep.actions[0, arms], start14[arms], atol=0.01, err_msg=task)
+        assert np.abs(np.diff(ep.actions[:20, arms], axis=0)).max() < 0.02, task
+        assert ep.success, task
+
+
+def test_noise_moves_the_executed_arm_but_records_the_plan(make_env):
+    """Noise-injected replay: the recorded actions equal the noise-free plan exactly; the measured states
+    differ (the executed commands were offset) and the offsets are smooth and zero on the grippers."""
+    clean_env, noisy_env = make_env(mode="hard", cameras=()), make_env(mode="hard", cameras=())
+    clean = experts.run_expert(clean_env, 2)
+    noisy = experts.run_expert(noisy_env, 2, noise=0.01)
+    np.testing.assert_array_equal(noisy.actions, clean.actions)
+    gap = np.abs(noisy.states - clean.states)[:, experts.ARM_JOINTS]
+    assert 0.002 < gap.mean() < 0.05, gap.mean()
+    offsets = experts.joint_noise("transfer_cube", 2, 400, 0.01)
+    assert np.all(offsets[:, [6, 13]] == 0)
+    assert 0.006 < offsets.std() * np.sqrt(14 / 12) < 0.014  # the arm joints' std is the requested 0.01
+    assert np.abs(np.diff(offsets, axis=0)).std() < 0.4 * offsets.std()  # correlated, not white
+    fade = experts.joint_noise("insertion", 2, 400, 0.01)
+    stop = int(np.ceil(experts.NOISE_UNTIL["insertion"] * 400 / experts.TIMING_STEPS))
+    assert np.all(fade[stop:] == 0) and np.any(fade[: stop - 40] != 0)
+
+
+@pytest.mark.parametrize("mode", ["easy", "hard"])
+def test_mirrored_transfer_is_a_new_task_its_expert_completes(make_env, mode):
+    """The downstream task: the cube starts on the left half, the left arm picks it and the right arm ends
+    holding it lifted (the mirrored ladder's top reward); its prompt is not a base prompt."""
+    from priorvla_jax.sim import env as env_lib
+
+    env = make_env(task="transfer_cube_mirrored", mode=mode, cameras=())
+    for seed in (0, 1):
+        ep = experts.run_expert(env, seed)
+        assert ep.success and ep.max_reward == 4, (mode, seed, ep.max_reward)
+        box = env.object_poses()[0]
+        assert box[0] > 0.05 and box[2] > 0.1, box  # at the end it is lifted, right of the middle: handed over
+        assert env._contacts.reward(env.data) == 4  # and the right gripper still holds it
+    assert env_lib.sample_object_poses("transfer_cube_mirrored", 3)[0, 0] < 0
+    np.testing.assert_array_equal(env_lib.sample_object_poses("transfer_cube_mirrored", 3)[0, 1:],
+                                  env_lib.sample_object_poses("transfer_cube", 3)[0, 1:])
+    assert env_lib.PROMPTS["transfer_cube_mirrored"] not in {env_lib.PROMPTS[t] for t in ("transfer_cube", "insertion")}

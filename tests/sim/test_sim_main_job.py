@@ -25,10 +25,13 @@ def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
 
     out = _script("pretrain_sim_base").main(
         episodes_per_task=1, steps=2, dataset_root=str(tmp_path / "demos"), out=str(tmp_path / "base"),
-        checkpoint_dir=str(tmp_path / "ckpt"), assets_dir=str(tmp_path / "assets"))
+        checkpoint_dir=str(tmp_path / "ckpt"), assets_dir=str(tmp_path / "assets"), demo_workers=1)
     made = json.loads((out / "made.json").read_text())
     assert made["steps"] == 2 and made["data"]["episodes"] == 2 and made["data"]["mode"] == "hard"
     assert made["data"]["seeds_tried"] == {"transfer_cube": [0, 0], "insertion": [0, 0]}
+    assert made["data"]["episode_steps"] == 400 and made["data"]["noise"] == config_lib.SIM_DEMO_NOISE
+    assert made["data"]["image_size"] == list(config_lib.SIM_DEMO_SIZE) and made["discrete_state_input"] is True
+    assert "cpu" in made["hardware"].lower()
     assert (out / "assets" / "trossen" / "norm_stats.json").is_file()
     # The export is the last checkpoint's served weights, as the trainer saved them.
     exported = checkpoint.flatten(checkpoint.restore_params(out / "params"))
@@ -66,7 +69,11 @@ def test_main_job_generates_easy_demos_adapts_the_shipped_base_and_prints_both_c
     assert ckpt.name == "3" and (ckpt / "params").is_dir()
     assert (ckpt / "assets" / "trossen" / "norm_stats.json").is_file()
     assert f"python serve_policy.py --config priorvla_sim --checkpoint {ckpt}" in out
-    assert "python scripts/evaluate.py --port 8000" in out and "--execute-steps 10 --height 56 --width 56" in out
+    from priorvla_jax.training import config as config_lib
+
+    h, w = config_lib.SIM_DEMO_SIZE
+    assert "python scripts/evaluate.py --port 8000" in out
+    assert f"--execute-steps {config_lib.SIM_EXECUTE_STEPS} --height {h} --width {w}" in out
     # A rerun finds the demos and the finished run: nothing is simulated, the same checkpoint comes back.
     again = _script("quickstart").main(episodes_per_task=1, steps=3, checkpoint_dir=str(tmp_path / "ckpt"),
                                        dataset_root=str(tmp_path / "easy"))

@@ -34,15 +34,16 @@ MODEL_CONFIGS: dict[str, Pi05Config] = {
         remat="none",
     ),
     # The simulated-ALOHA base (pretrained on the CPU, shipped in pretrained/pi05_sim_base): 4-layer experts,
-    # 56x56 images, H = 20 (the sim executes 10 of 20), 16 prompt tokens (both prompts fit), the small tokenizer.
+    # 56x56 images, H = 50 (pi0.5's), the small tokenizer; 84 prompt tokens hold pi0.5's discrete-state
+    # prompt "Task: ..., State: <14 bins>;\nAction: " of either task for any state (at most 80 tokens).
     "pi05_sim": Pi05Config(
         paligemma_variant="sim",
         action_expert_variant="sim_expert",
         siglip_variant="sim/14",
         vocab_size=512,
         dtype="float32",
-        action_horizon=20,
-        max_token_len=16,
+        action_horizon=50,
+        max_token_len=84,
         image_resolution=(56, 56),
         remat="none",
     ),

@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 FPS = 50
+IMAGE_WRITER_THREADS = 2
 
 
 def staging_dir(root: pathlib.Path) -> pathlib.Path:
@@ -50,18 +51,38 @@ def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple
         "observation.state": {"dtype": "float32", "shape": (14,), "names": None},
         "action": {"dtype": "float32", "shape": (14,), "names": None},
     }
-    ds = LeRobotDataset.create(repo_id, fps=FPS, features=features, root=root, use_videos=False)
+    # PNG encoding on writer threads overlaps the rest of LeRobot's per-frame work.
+    ds = LeRobotDataset.create(repo_id, fps=FPS, features=features, root=root, use_videos=False,
+                               image_writer_threads=IMAGE_WRITER_THREADS)
     for path in staged:
-        z = np.load(path)
-        prompt = str(z["prompt"])
-        for t in range(len(z["states"])):
-            frame = {f"observation.images.{c}": z[f"image_{c}"][t].transpose(1, 2, 0) for c in cameras}
-            frame["observation.state"] = z["states"][t]
-            frame["action"] = z["actions"][t]
+        with np.load(path) as z:  # each z[key] decompresses the whole array: read every array once
+            prompt, states, actions = str(z["prompt"]), z["states"], z["actions"]
+            images = {c: z[f"image_{c}"].transpose(0, 2, 3, 1) for c in cameras}
+        for t in range(len(states)):
+            frame = {f"observation.images.{c}": images[c][t] for c in cameras}
+            frame["observation.state"] = states[t]
+            frame["action"] = actions[t]
             frame["task"] = prompt
             ds.add_frame(frame)
         ds.save_episode()
     ds.finalize()
+
+
+# Per-process simulators of worker processes, one per SimConfig.
+_WORKER_ENVS: dict = {}
+
+
+def _simulate(config, seed: int, noise: float, path: pathlib.Path) -> bool:
+    """Runs the expert for one seed and stages it; returns whether it succeeded (in any process)."""
+    from priorvla_jax.sim import env as env_lib
+    from priorvla_jax.sim import experts
+
+    env = _WORKER_ENVS.get(config)
+    if env is None:
+        env = _WORKER_ENVS[config] = env_lib.AlohaSimEnv(config)
+    ep = experts.run_expert(env, seed, noise=noise)
+    _save_staged(path, ep)
+    return bool(ep.success)
 
 
 def generate(
@@ -77,6 +98,9 @@ def generate(
     cameras: tuple[str, ...] = ("cam_high", "cam_left_wrist", "cam_right_wrist"),
     repo_id: str = "priorvla/aloha_sim",
     progress: bool = True,
+    noise: float = 0.0,
+    max_steps: int | None = None,
+    workers: int = 1,
 ) -> pathlib.Path:
     """Write the dataset at `root` (no work if it is complete). Returns root.
 
@@ -94,11 +118,15 @@ def generate(
       cameras: which of cam_high, cam_left_wrist, cam_right_wrist to record.
       repo_id: LeRobot repo id in the dataset's metadata.
       progress: show a progress bar per task.
+      noise: arm-joint noise (rad) on the executed commands, recorded actions stay the expert's
+        (experts.run_expert); 0 = plain replays.
+      max_steps: episode length (default: the env's, 400).
+      workers: simulator processes (each renders its own episodes); the kept seeds do not depend on it.
     """
     from tqdm import tqdm
 
     from priorvla_jax.sim import env as env_lib
-    from priorvla_jax.sim import experts, scenes
+    from priorvla_jax.sim import scenes
 
     out = pathlib.Path(root)
     if (out / "meta" / "info.json").is_file():
@@ -110,12 +138,16 @@ def generate(
         raise ValueError(f"num_episodes must be positive, got {num_episodes}")
     if not tasks or len(set(tasks)) != len(tasks):
         raise ValueError(f"tasks must be distinct names from {scenes.TASKS}, got {tasks}")
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    max_steps = max_steps or env_lib.MAX_STEPS
     configs = {task: env_lib.SimConfig(task=task, cameras=tuple(cameras), height=height, width=width,
-                                       scene=scenes.SceneConfig(mode=mode, pool=pool)) for task in tasks}
+                                       scene=scenes.SceneConfig(mode=mode, pool=pool), max_steps=max_steps)
+               for task in tasks}
     staging = staging_dir(out)
     staging.mkdir(parents=True, exist_ok=True)
     settings = {"tasks": list(tasks), "mode": mode, "pool": pool, "height": height, "width": width,
-                "cameras": list(cameras), "start_seed": start_seed}
+                "cameras": list(cameras), "start_seed": start_seed, "noise": noise, "max_steps": max_steps}
     settings_file = staging / "settings.json"
     if settings_file.is_file() and json.loads(settings_file.read_text()) != settings:
         raise ValueError(f"{staging} was staged with other settings {settings_file.read_text()}; "
@@ -124,31 +156,48 @@ def generate(
     max_attempts = max_attempts or 2 * num_episodes
     kept: list[pathlib.Path] = []
     t0, new = time.perf_counter(), 0
-    for task, config in configs.items():
-        env = env_lib.AlohaSimEnv(config)
-        kept_task = []
-        bar = tqdm(total=num_episodes, desc=f"{task}/{mode} demos", unit="ep", disable=not progress)
-        for seed in range(start_seed, start_seed + max_attempts):
-            if len(kept_task) >= num_episodes:
-                break
-            path = stage_path(staging, task, seed)
-            if path.is_file():
-                success = bool(np.load(path)["success"])
-            else:
-                ep = experts.run_expert(env, seed)
-                _save_staged(path, ep)
-                success, new = ep.success, new + 1
-            if success:
-                kept_task.append(path)
-                bar.update(1)
-            bar.set_postfix(seed=seed, kept=len(kept_task))
-        bar.close()
-        env.close()
-        if not kept_task:
-            raise RuntimeError(f"no successful {task} episode in seeds {start_seed}..{start_seed + max_attempts - 1}")
-        if len(kept_task) < num_episodes:
-            print(f"warning: only {len(kept_task)} {task} successes in {max_attempts} seeds")
-        kept += kept_task
+    pool_ctx = None
+    if workers > 1:
+        import concurrent.futures
+        import multiprocessing
+
+        # spawn: the parent may hold EGL/XLA state that fork would copy in a broken state.
+        pool_ctx = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        for task, config in configs.items():
+            kept_task = []
+            bar = tqdm(total=num_episodes, desc=f"{task}/{mode} demos", unit="ep", disable=not progress)
+            seed, end = start_seed, start_seed + max_attempts
+            # Rounds of as many seeds as successes are still missing: the kept seeds are the first
+            # num_episodes successes in seed order, whatever the number of workers.
+            while len(kept_task) < num_episodes and seed < end:
+                batch = list(range(seed, min(seed + num_episodes - len(kept_task), end)))
+                seed = batch[-1] + 1
+                todo = {s: stage_path(staging, task, s) for s in batch if not stage_path(staging, task, s).is_file()}
+                if pool_ctx is None:
+                    done = {s: _simulate(config, s, noise, p) for s, p in todo.items()}
+                else:
+                    futures = {s: pool_ctx.submit(_simulate, config, s, noise, p) for s, p in todo.items()}
+                    done = {s: f.result() for s, f in futures.items()}
+                new += len(done)
+                for s in batch:
+                    path = stage_path(staging, task, s)
+                    if done[s] if s in done else bool(np.load(path)["success"]):
+                        kept_task.append(path)
+                        bar.update(1)
+                bar.set_postfix(seed=seed - 1, kept=len(kept_task))
+            bar.close()
+            if not kept_task:
+                raise RuntimeError(f"no successful {task} episode in seeds {start_seed}..{start_seed + max_attempts - 1}")
+            if len(kept_task) < num_episodes:
+                print(f"warning: only {len(kept_task)} {task} successes in {max_attempts} seeds")
+            kept += kept_task
+    finally:
+        if pool_ctx is not None:
+            pool_ctx.shutdown(cancel_futures=True)
+        for env in _WORKER_ENVS.values():
+            env.close()
+        _WORKER_ENVS.clear()
     print(f"{new} episodes simulated in {time.perf_counter() - t0:.0f} s; writing {len(kept)} to {out}")
     write_dataset(out, kept, tuple(cameras), repo_id)
     print(f"done: {out}")

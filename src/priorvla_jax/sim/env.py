@@ -25,11 +25,15 @@ import numpy as np
 from priorvla_jax.sim import scenes
 
 CONTROL_DT = 0.02  # 50 Hz
-MAX_STEPS = 300  # gym-aloha's registered episode length
+# Episode length: ACT's and LeRobot's evaluations of these tasks run 400 steps (8 s); gym-aloha registers
+# 300, which left a policy slightly slower than the expert no time to finish. The experts' timings scale
+# with it (experts.TIMING_STEPS).
+MAX_STEPS = 400
 MAX_REWARD = 4
 # The aloha policy's camera names -> the cameras in gym-aloha's MJCF.
 CAMERAS = {"cam_high": "top", "cam_left_wrist": "left_wrist", "cam_right_wrist": "right_wrist"}
-PROMPTS = {"transfer_cube": "Transfer the cube.", "insertion": "Insert the peg into the socket."}
+PROMPTS = {"transfer_cube": "Transfer the cube.", "insertion": "Insert the peg into the socket.",
+           "transfer_cube_mirrored": "Hand the cube to the right arm."}
 # Initial arm qpos [16] (gym-aloha's START_ARM_POSE: per arm 6 joints + 2 fingers).
 START_ARM_POSE = np.array([0, -0.96, 1.16, 0, -0.3, 0, 0.02239, -0.02239] * 2)
 GRIPPER_POSITION_RANGE = (0.01844, 0.05800)  # puppet finger position closed / open (m)
@@ -50,7 +54,7 @@ class SimConfig:
     cameras: which of the aloha policy's cameras to render (order kept); () renders nothing.
     height, width: image size of every camera.
     scene: Easy / Hard and which appearance pool.
-    max_steps: episode cap (300 steps = 6 s at 50 Hz, as gym-aloha registers its envs).
+    max_steps: episode cap (400 steps = 8 s at 50 Hz, as ACT and LeRobot evaluate; gym-aloha registers 300).
     prompt: task prompt in every request; None = the task's default.
     """
 
@@ -85,6 +89,10 @@ def sample_object_poses(task: str, seed: int) -> np.ndarray:
 
     if task == "transfer_cube":
         return np.asarray(sample_box_pose(seed), float)[None]
+    if task == "transfer_cube_mirrored":  # TransferCube's sampler, mirrored onto the left half (x -> -x)
+        pose = np.asarray(sample_box_pose(seed), float)[None]
+        pose[:, 0] *= -1
+        return pose
     return np.stack(sample_insertion_pose(seed)).astype(float)
 
 
@@ -109,7 +117,7 @@ class _Contacts:
         self.left_finger = gid("vx300s_left/10_left_gripper_finger")
         self.right_finger = gid("vx300s_right/10_right_gripper_finger")
         self.table = gid("table")
-        if task == "transfer_cube":
+        if task in ("transfer_cube", "transfer_cube_mirrored"):
             self.box = gid("red_box")
         else:
             self.peg, self.pin = gid("red_peg"), gid("pin")
@@ -123,6 +131,10 @@ class _Contacts:
             right, left, table = touch(self.box, self.right_finger), touch(self.box, self.left_finger), touch(self.box, self.table)
             # Ladder as in gym-aloha: 4 = the left gripper holds the cube off the table.
             return 4 if left and not table else 3 if left else 2 if right and not table else 1 if right else 0
+        if self.task == "transfer_cube_mirrored":
+            right, left, table = touch(self.box, self.right_finger), touch(self.box, self.left_finger), touch(self.box, self.table)
+            # The same ladder with the arms swapped: 4 = the right gripper holds the cube off the table.
+            return 4 if right and not table else 3 if right else 2 if left and not table else 1 if left else 0
         left = any(touch(s, self.left_finger) for s in self.socket)
         right = touch(self.peg, self.right_finger)
         peg_table = touch(self.peg, self.table)

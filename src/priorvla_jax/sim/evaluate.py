@@ -49,11 +49,11 @@ class EvalConfig:
     port: the policy server's port.
     api_key: sent as `Authorization: Api-Key ...` when set.
     out_dir: where results, the resume log, the plot and videos go.
-    tasks: any of "transfer_cube", "insertion".
+    tasks: any of "transfer_cube", "insertion" (the base's) and "transfer_cube_mirrored" (downstream).
     modes: any of "easy", "hard"; Hard draws from `hard_pool` (the held-out "eval" pool by default).
     seeds: episode seeds, run in every task x mode.
     execute_steps: k, actions executed from each returned chunk before querying again.
-    max_steps: episode cap (gym-aloha: 300 steps = 6 s at 50 Hz).
+    max_steps: episode cap (400 steps = 8 s at 50 Hz, as ACT and LeRobot evaluate these tasks).
     height: image height of every camera sent to the policy.
     width: image width of every camera sent to the policy.
     cameras: which of cam_high, cam_left_wrist, cam_right_wrist to send.
@@ -68,7 +68,7 @@ class EvalConfig:
     port: int | None = 8000
     api_key: str | None = None
     out_dir: str = "eval_results"
-    tasks: tuple[str, ...] = scenes.TASKS
+    tasks: tuple[str, ...] = scenes.BASE_TASKS
     modes: tuple[str, ...] = MODES
     seeds: tuple[int, ...] = tuple(range(10_000, 10_050))
     execute_steps: int = 15

@@ -5,7 +5,15 @@ An expert is planned per episode in two passes, as in ACT's data collection:
    of the two grippers' poses; the arms follow the mocap bodies through weld constraints. No rendering.
 2. the joint positions the arms reached (plus the commanded grippers) become the joint-space action
    trajectory [T, 14], replayed in the joint-controlled env that is recorded.
-The waypoint timings are ACT's compressed to fit gym-aloha's 300-step (6 s) episodes.
+The waypoint timings are ACT's for its 400-step (8 s) episodes, scaled to the episode length.
+
+The end-effector pass starts the mocap targets where the weld constraints already hold at START_ARM_POSE,
+so the recorded joints start at the env's start pose and move smoothly (a mocap start off the grippers'
+pose made the arms jump by ~0.6 rad in the first steps, a motion no policy can reproduce from one frame).
+
+Demos may be noise-injected (DART-style): the executed command is the planned one plus a smooth random
+offset on the arm joints, while the recorded action is the plan, so the data shows how to return to the
+planned path from states slightly off it.
 """
 
 from __future__ import annotations
@@ -18,9 +26,18 @@ import numpy as np
 from priorvla_jax.sim import env as env_lib
 from priorvla_jax.sim import scenes
 
-# Mocap start poses = the grippers' poses at START_ARM_POSE (gym-aloha's end-effector task).
+# gym-aloha's nominal mocap start poses; the gripper orientations of the waypoints are defined from them.
 _INIT_LEFT = (np.array([-0.31718881, 0.5, 0.29525084]), np.array([1.0, 0, 0, 0]))
 _INIT_RIGHT = (np.array([0.31718881, 0.49999888, 0.29525084]), np.array([1.0, 0, 0, 0]))
+# ACT's scripted timings are for this many steps; plan() scales them to its horizon.
+TIMING_STEPS = 300
+# Noise-injected demos: the arm-joint offset follows an AR(1) process with this correlation per step
+# (a time constant of ~20 steps = 0.4 s), so a perturbation moves the arm rather than jittering it.
+NOISE_CORRELATION = 0.95
+# Insertion has 8 mm of play: noise in the meeting and insertion phases (from step 175 of TIMING_STEPS, when
+# the peg alignment starts) breaks most episodes, so there it fades out over the 25 steps before.
+NOISE_UNTIL = {"transfer_cube": None, "transfer_cube_mirrored": None, "insertion": 175}
+NOISE_FADE = 25
 # MuJoCo 3 weld constraints apply little torque by default (torquescale); without raising it the mocap
 # cannot hold the wrist's roll and the grippers arrive rotated.
 WELD_TORQUE_SCALE = 5.0
@@ -66,14 +83,16 @@ def _wp(t, xyz, quat, g):
     return Waypoint(int(t), np.asarray(xyz, float), np.asarray(quat, float), float(g))
 
 
-def transfer_cube_waypoints(box_xyz: np.ndarray, table_dz: float, horizon: int) -> tuple[list, list]:
-    """Right gripper picks the cube, lifts it to the meeting point; the left takes it over."""
-    s = horizon / 300  # timings are for 300 steps
+def transfer_cube_waypoints(box_xyz: np.ndarray, table_dz: float, horizon: int, start=(_INIT_LEFT, _INIT_RIGHT)
+                            ) -> tuple[list, list]:
+    """Right gripper picks the cube, lifts it to the meeting point; the left takes it over. start: the
+    (xyz, quat) mocap poses of the left and right gripper at t = 0."""
+    s = horizon / TIMING_STEPS
     meet = np.array([0.0, 0.5, 0.25 + table_dz])
     pick_q = quat_mul(_INIT_RIGHT[1], axis_angle_quat([0, 1, 0], -60))
     meet_left_q = axis_angle_quat([1, 0, 0], 90)
     left = [
-        _wp(0, *_INIT_LEFT, 0),
+        _wp(0, *start[0], 0),
         _wp(75 * s, meet + [-0.1, 0, -0.02], meet_left_q, 1),  # approach the meeting point
         _wp(175 * s, meet + [0.02, 0, -0.02], meet_left_q, 1),  # move in
         _wp(205 * s, meet + [0.02, 0, -0.02], meet_left_q, 0),  # close
@@ -81,7 +100,7 @@ def transfer_cube_waypoints(box_xyz: np.ndarray, table_dz: float, horizon: int) 
         _wp(300 * s, meet + [-0.1, 0, -0.02], meet_left_q, 0),
     ]
     right = [
-        _wp(0, *_INIT_RIGHT, 0),
+        _wp(0, *start[1], 0),
         _wp(60 * s, box_xyz + [0, 0, 0.08], pick_q, 1),  # above the cube
         _wp(90 * s, box_xyz + [0, 0, -0.015], pick_q, 1),  # down
         _wp(115 * s, box_xyz + [0, 0, -0.015], pick_q, 0),  # close
@@ -95,21 +114,57 @@ def transfer_cube_waypoints(box_xyz: np.ndarray, table_dz: float, horizon: int) 
     return left, right
 
 
+def transfer_cube_mirrored_waypoints(box_xyz: np.ndarray, table_dz: float, horizon: int,
+                                     start=(_INIT_LEFT, _INIT_RIGHT)) -> tuple[list, list]:
+    """TransferCube with the arms' roles swapped: the left gripper picks the cube (on the left half) and
+    lifts it to the meeting point; the right takes it over. Timings are TransferCube's."""
+    s = horizon / TIMING_STEPS
+    meet = np.array([0.0, 0.5, 0.25 + table_dz])
+    pick_q = quat_mul(_INIT_LEFT[1], axis_angle_quat([0, 1, 0], 60))
+    # The receiving gripper, rotated about x as the left's in TransferCube, closes at the meeting point
+    # itself: the left holds the cube ~2 cm higher than the right does in TransferCube, and TransferCube's
+    # 2 cm lower approach pushed it out of the left's fingers in 2 of 3 Hard episodes (measured: any x
+    # offset in [-2, 2] cm at this height hands over in 9/9 Easy + Hard episodes, +4 cm in none).
+    meet_right_q = axis_angle_quat([1, 0, 0], 90)
+    right = [
+        _wp(0, *start[1], 0),
+        _wp(75 * s, meet + [0.1, 0, 0], meet_right_q, 1),  # approach the meeting point
+        _wp(175 * s, meet, meet_right_q, 1),  # move in
+        _wp(205 * s, meet, meet_right_q, 0),  # close
+        _wp(240 * s, meet + [0.1, 0, 0], meet_right_q, 0),  # pull right
+        _wp(300 * s, meet + [0.1, 0, 0], meet_right_q, 0),
+    ]
+    left = [
+        _wp(0, *start[0], 0),
+        _wp(60 * s, box_xyz + [0, 0, 0.08], pick_q, 1),  # above the cube
+        _wp(90 * s, box_xyz + [0, 0, -0.015], pick_q, 1),  # down
+        _wp(115 * s, box_xyz + [0, 0, -0.015], pick_q, 0),  # close
+        _wp(140 * s, meet + [-0.05, 0, 0], pick_q, 0),  # to the meeting point
+        _wp(160 * s, meet, pick_q, 0),
+        _wp(205 * s, meet, pick_q, 0),
+        _wp(225 * s, meet, pick_q, 1),  # open once the right holds it
+        _wp(255 * s, meet + [-0.1, 0, 0], pick_q, 1),  # move away
+        _wp(300 * s, meet + [-0.1, 0, 0], pick_q, 1),
+    ]
+    return left, right
+
+
 # Final gripper x offsets from the meeting point. ACT's 0.05 puts the peg tip exactly at the pin's end
 # (peg half-length 0.06 + pin half-length 0.04 = 0.1 apart), so any grasp offset missed it; 0.035 goes
 # 3 cm deeper.
 _INSERT_X = 0.035
 
 
-def insertion_waypoints(peg_xyz: np.ndarray, socket_xyz: np.ndarray, table_dz: float, horizon: int) -> tuple[list, list]:
+def insertion_waypoints(peg_xyz: np.ndarray, socket_xyz: np.ndarray, table_dz: float, horizon: int,
+                        start=(_INIT_LEFT, _INIT_RIGHT)) -> tuple[list, list]:
     """Left picks the socket, right picks the peg; they meet and the peg goes into the socket."""
-    s = horizon / 300
+    s = horizon / TIMING_STEPS
     meet = np.array([0.0, 0.5, 0.15 + table_dz])
     lift_right = 0.00715
     left_q = quat_mul(_INIT_LEFT[1], axis_angle_quat([0, 1, 0], 60))
     right_q = quat_mul(_INIT_RIGHT[1], axis_angle_quat([0, 1, 0], -60))
     left = [
-        _wp(0, *_INIT_LEFT, 0),
+        _wp(0, *start[0], 0),
         _wp(85 * s, socket_xyz + [0, 0, 0.08], left_q, 1),
         _wp(120 * s, socket_xyz + [0, 0, -0.03], left_q, 1),
         _wp(150 * s, socket_xyz + [0, 0, -0.03], left_q, 0),
@@ -118,7 +173,7 @@ def insertion_waypoints(peg_xyz: np.ndarray, socket_xyz: np.ndarray, table_dz: f
         _wp(300 * s, meet + [-_INSERT_X, 0, 0], left_q, 0),
     ]
     right = [
-        _wp(0, *_INIT_RIGHT, 0),
+        _wp(0, *start[1], 0),
         _wp(85 * s, peg_xyz + [0, 0, 0.08], right_q, 1),
         _wp(120 * s, peg_xyz + [0, 0, -0.03], right_q, 1),
         _wp(150 * s, peg_xyz + [0, 0, -0.03], right_q, 0),
@@ -143,7 +198,7 @@ class _PegAlignment:
     GAIN = 0.15  # fraction of the remaining error corrected per step
 
     def __init__(self, horizon: int):
-        self.start = int(175 * horizon / 300)
+        self.start = int(175 * horizon / TIMING_STEPS)
         self.correction = np.zeros(3)
 
     def update(self, t: int, data: mujoco.MjData) -> np.ndarray:
@@ -156,6 +211,27 @@ class _PegAlignment:
             offset[0] = 0.0
             self.correction -= self.GAIN * (rot @ offset)
         return self.correction
+
+
+def weld_satisfied_mocap_poses(model: mujoco.MjModel, data: mujoco.MjData) -> list[tuple[np.ndarray, np.ndarray]]:
+    """[(xyz, wxyz)] per weld (left, right): the mocap pose at which the weld holds the gripper where it is.
+
+    MuJoCo's weld keeps body2's pose equal to body1's pose composed with the weld's relpose
+    (eq_data[3:6] position, eq_data[6:10] quaternion); body1 is the mocap body, body2 the gripper link.
+    """
+    out = []
+    for i in range(model.neq):
+        if model.eq_type[i] != mujoco.mjtEq.mjEQ_WELD:
+            continue
+        gripper = model.eq_obj2id[i]
+        rel_pos, rel_quat = model.eq_data[i, 3:6], model.eq_data[i, 6:10]
+        quat = quat_mul(data.xquat[gripper], rel_quat * np.array([1, -1, -1, -1]))
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, quat)
+        out.append((data.xpos[gripper] - rot.reshape(3, 3) @ rel_pos, quat / np.linalg.norm(quat)))
+    if len(out) != 2:
+        raise ValueError(f"expected the two mocap welds of gym-aloha's end-effector scene, found {len(out)}")
+    return out
 
 
 def plan(task: str, seed: int, scene: scenes.SceneSample, horizon: int = env_lib.MAX_STEPS) -> np.ndarray:
@@ -171,15 +247,18 @@ def plan(task: str, seed: int, scene: scenes.SceneSample, horizon: int = env_lib
     poses = env_lib.place_objects(env_lib.sample_object_poses(task, seed), scene.table_dz)
     data.qpos[:16] = env_lib.START_ARM_POSE
     data.qpos[16:] = poses.ravel()
-    data.mocap_pos[0], data.mocap_quat[0] = _INIT_LEFT
-    data.mocap_pos[1], data.mocap_quat[1] = _INIT_RIGHT
     closed = env_lib.GRIPPER_POSITION_RANGE[0]
     data.ctrl[:] = [closed, -closed, closed, -closed]
     mujoco.mj_forward(model, data)
+    start = weld_satisfied_mocap_poses(model, data)
+    for i, (xyz, quat) in enumerate(start):
+        data.mocap_pos[i], data.mocap_quat[i] = xyz, quat
     if task == "transfer_cube":
-        left, right = transfer_cube_waypoints(poses[0, :3], scene.table_dz, horizon)
+        left, right = transfer_cube_waypoints(poses[0, :3], scene.table_dz, horizon, start)
+    elif task == "transfer_cube_mirrored":
+        left, right = transfer_cube_mirrored_waypoints(poses[0, :3], scene.table_dz, horizon, start)
     else:
-        left, right = insertion_waypoints(poses[0, :3], poses[1, :3], scene.table_dz, horizon)
+        left, right = insertion_waypoints(poses[0, :3], poses[1, :3], scene.table_dz, horizon, start)
     n_sub = int(round(env_lib.CONTROL_DT / model.opt.timestep))
     actions = np.zeros((horizon, 14), np.float32)
     align = _PegAlignment(horizon) if task == "insertion" else None
@@ -210,18 +289,44 @@ class Episode:
     max_reward: int
 
 
-def run_expert(env: env_lib.AlohaSimEnv, seed: int, *, stop_on_success: bool = False) -> Episode:
-    """Plan and replay the expert in `env` for episode `seed`, recording every request and action."""
+ARM_JOINTS = np.r_[0:6, 7:13]  # the 12 arm joints of an action [14] (grippers at 6 and 13)
+
+
+def joint_noise(task: str, seed: int, steps: int, scale: float) -> np.ndarray:
+    """[steps, 14] smooth offsets on the arm joints (0 on the grippers): a stationary AR(1) process with
+    standard deviation `scale` (rad) and correlation NOISE_CORRELATION per step, seeded by the episode,
+    faded out before the task's precise phase (NOISE_UNTIL, in TIMING_STEPS units)."""
+    rng = np.random.default_rng([seed, 0x6E6F697365])
+    rho = NOISE_CORRELATION
+    out = np.zeros((steps, 14))
+    x = rng.normal(size=len(ARM_JOINTS)) * scale
+    for t in range(steps):
+        x = rho * x + np.sqrt(1 - rho**2) * scale * rng.normal(size=len(ARM_JOINTS))
+        out[t, ARM_JOINTS] = x
+    if NOISE_UNTIL[task] is not None:
+        s = steps / TIMING_STEPS
+        stop, fade = NOISE_UNTIL[task] * s, NOISE_FADE * s
+        out *= np.clip((stop - np.arange(steps)) / fade, 0.0, 1.0)[:, None]
+    return out
+
+
+def run_expert(env: env_lib.AlohaSimEnv, seed: int, *, stop_on_success: bool = False, noise: float = 0.0) -> Episode:
+    """Plan and replay the expert in `env` for episode `seed`, recording every request and action.
+
+    noise: standard deviation (rad) of the smooth offset added to the executed arm-joint commands; the
+    recorded actions stay the plan's (see the module docstring). 0 replays the plan exactly.
+    """
     obs = env.reset(seed)
     actions = plan(env.config.task, seed, env.scene, env.config.max_steps)
+    offsets = joint_noise(env.config.task, seed, len(actions), noise) if noise > 0 else np.zeros_like(actions)
     states, images, taken = [], {c: [] for c in env.config.cameras}, []
     success = False
-    for a in actions:
+    for a, offset in zip(actions, offsets):
         states.append(obs["state"])
         for c, img in obs["images"].items():
             images[c].append(img)
         taken.append(a)
-        res = env.step(a)
+        res = env.step(a + offset)
         obs, success = res.observation, success or res.success
         if (stop_on_success and success) or env.t >= env.config.max_steps:
             break

@@ -22,17 +22,24 @@ import numpy as np
 Mode = Literal["easy", "hard"]
 Pool = Literal["train", "eval"]
 Variant = Literal["joint", "ee"]  # joint-position control (gym-aloha's envs) / mocap end-effector control
-TASKS = ("transfer_cube", "insertion")
+# gym-aloha's two tasks, which the shipped base is pretrained on, and the downstream task it never saw
+# (the benchmark adapts to it): TransferCube mirrored, the left arm picks the cube (placed on the left half
+# of the table) and hands it to the right. It reuses TransferCube's scene; its own prompt, poses and reward.
+BASE_TASKS = ("transfer_cube", "insertion")
+DOWNSTREAM_TASKS = ("transfer_cube_mirrored",)
+TASKS = BASE_TASKS + DOWNSTREAM_TASKS
 
 # gym-aloha's MJCF files: (task, variant) -> file under gym_aloha/assets.
 _XML = {
     ("transfer_cube", "joint"): "bimanual_viperx_transfer_cube.xml",
     ("transfer_cube", "ee"): "bimanual_viperx_end_effector_transfer_cube.xml",
+    ("transfer_cube_mirrored", "joint"): "bimanual_viperx_transfer_cube.xml",
+    ("transfer_cube_mirrored", "ee"): "bimanual_viperx_end_effector_transfer_cube.xml",
     ("insertion", "joint"): "bimanual_viperx_insertion.xml",
     ("insertion", "ee"): "bimanual_viperx_end_effector_insertion.xml",
 }
 # Free-jointed task bodies, in qpos order (7 numbers each after the 16 arm joints).
-TASK_BODIES = {"transfer_cube": ("box",), "insertion": ("peg", "socket")}
+TASK_BODIES = {"transfer_cube": ("box",), "transfer_cube_mirrored": ("box",), "insertion": ("peg", "socket")}
 
 # --- The two pools. Entries are values, not just names, and no value appears in both pools. ---
 # Procedural textures: (MuJoCo builtin, mark, random-dot probability).

@@ -294,6 +294,13 @@ SIM_BASE = _base("pi05_sim")
 SIM_BASE_DIR = "pretrained/pi05_sim_base"
 SIM_PRETRAIN_DATA = "data/aloha_sim_hard_train"
 SIM_ADAPT_DATA = "data/aloha_sim_easy_adapt"
+# Demos and evaluation render the cameras at this size; the policy transform resizes to the model's 56x56
+# the same way in training and serving (so the model's resolution can change without re-simulating).
+SIM_DEMO_SIZE = (112, 112)
+SIM_DEMO_NOISE = 0.01  # rad, arm-joint noise on the executed commands of the pretraining demos
+# Actions executed per query (of H = 50) in the sim evaluation, chosen on train-pool validation seeds
+# (docs/sim.md), never on the evaluation seeds.
+SIM_EXECUTE_STEPS = 25
 _SIM_DATA = DataConfig(
     dataset=DatasetSpec(root=SIM_PRETRAIN_DATA),
     assets_dir="assets/pi05_sim_base",  # the pretraining set's own stats; they ship with the base
@@ -302,8 +309,8 @@ _SIM_DATA = DataConfig(
     action_horizon=SIM_BASE.action_horizon,
     tokenizer_path=str(TINY_TOKENIZER_PATH),
     max_token_len=SIM_BASE.max_token_len,
-    discrete_state_input=False,
-    image_size=SIM_BASE.image_resolution,
+    discrete_state_input=True,  # pi0.5's way of taking the 14-D joint state: its bins in the prompt
+    image_size=SIM_BASE.image_resolution,  # demos are rendered at SIM_DEMO_SIZE and resized to this
 )
 register(
     TrainConfig(
@@ -311,11 +318,11 @@ register(
         model=_spec("pi05_full", SIM_BASE),
         data=_SIM_DATA,
         loader=LoaderConfig(global_batch_size=32, augment=True, num_workers=1),
-        optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=200, decay_steps=6_000, weight_decay=1e-4),
-        num_train_steps=6_000,
+        optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=500, decay_steps=20_000, weight_decay=1e-4),
+        num_train_steps=20_000,
         ema_decay=0.999,
         log_interval=50,
-        save_interval=500,
+        save_interval=250,
         keep_period=None,
     )
 )
