@@ -15,8 +15,10 @@ openpi's layout (`PaliGemma/img`, `PaliGemma/llm`, `action_in_proj`, `time_mlp_i
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 import dataclasses
 import math
+import re
 
 import flax.linen as nn
 import jax
@@ -160,6 +162,36 @@ def initial_noise(rng, noise, shape):
     if tuple(noise.shape) != tuple(shape):
         raise ValueError(f"noise has shape {tuple(noise.shape)}; expected {tuple(shape)} (B, H, action_dim)")
     return noise
+
+
+_LORA_LEAF = re.compile(r"(^|_)lora_[ab]$")
+_EXPERT_SUFFIX = re.compile(r"_(\d+)$")
+
+
+def is_lora_path(path: str) -> bool:
+    """LoRA factors, as openpi names them: `.../<einsum>/lora_{a,b}`, `.../mlp*/<weight>_lora_{a,b}`."""
+    return bool(_LORA_LEAF.search(path.rsplit("/", 1)[-1]))
+
+
+def init_lora_leaves(config: Pi05Config, shapes: Mapping[str, tuple[int, ...]], rng) -> dict:
+    """Fresh LoRA factors {path: float32 array} for the given LLM paths, drawn as the modules draw them:
+    their expert's LoRAConfig initialiser (openpi: A and B both N(0, 0.01^2)), one key per leaf.
+
+    This is what a plain pi0.5 checkpoint (openpi's pi05_base, our shipped bases) lacks under a LoRA
+    model; drawing only these leaves avoids initialising a second full model to take them from.
+    """
+    out = {}
+    for i, path in enumerate(sorted(shapes)):
+        parts = path.split("/")
+        if parts[:2] != ["PaliGemma", "llm"] or not is_lora_path(path):
+            raise ValueError(f"{path!r} is not a LoRA leaf of the LLM")
+        expert = next((int(m.group(1)) for p in parts[2:] if (m := _EXPERT_SUFFIX.search(p))), 0)
+        gemma_config = config.vlm if expert == 0 else config.action_expert
+        lora = gemma_config.lora("attn" if "attn" in parts else "ffn")
+        if lora is None:
+            raise ValueError(f"{path!r}: expert {expert} of this config has no LoRA")
+        out[path] = lora.init_fn(jax.random.fold_in(rng, i), tuple(shapes[path]), jnp.float32)
+    return out
 
 
 def cast_floating(params, dtype):

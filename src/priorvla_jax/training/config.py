@@ -97,8 +97,16 @@ _REGISTRY: dict[str, TrainConfig] = {}
 def register(config: TrainConfig) -> TrainConfig:
     if config.name in _REGISTRY:
         raise ValueError(f"config {config.name!r} registered twice")
+    if _is_lora(config.model) and config.ema_decay is not None:
+        # DESIGN.md §3 (openpi's LoRA recipe): EMA off. Applied here so that every LoRA config follows it,
+        # whichever block below builds it for all variants; `--ema-decay` still overrides it.
+        config = dataclasses.replace(config, ema_decay=None)
     _REGISTRY[config.name] = config
     return config
+
+
+def _is_lora(spec) -> bool:
+    return isinstance(spec, param_labels.Pi05FinetuneSpec) and spec.mode == "lora"
 
 
 def names() -> list[str]:

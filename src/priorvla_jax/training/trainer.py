@@ -53,11 +53,25 @@ def initial_params(config: TrainConfig, model) -> dict:
         raise ValueError(f"weights.source={w.source!r} needs weights.path (an Orbax params/ directory)")
     if w.source == "openpi":
         base = model.pi05 if isinstance(model, PriorVLA) else model
-        pi05_params = params_io.restore_params(w.path, expected=base.param_shapes())
+        pi05_params = restore_pi05(w.path, base, rng)
         return model.init_from_pi05(pi05_params, rng) if isinstance(model, PriorVLA) else pi05_params
     if w.source == "checkpoint":
         return params_io.restore_params(w.path, expected=model.param_shapes())
     raise ValueError(f"unknown weights.source {w.source!r}; expected none, openpi or checkpoint")
+
+
+def restore_pi05(path, model: pi05.Pi05, rng) -> dict:
+    """A pi0.5 checkpoint for `model`. Under a LoRA model, a plain checkpoint (no LoRA factor at all, e.g.
+    openpi's pi05_base or our shipped bases) gets its LoRA factors from a fresh init, as openpi does;
+    a checkpoint with some but not all of them is a mismatch."""
+    expected = params_io.flatten(model.param_shapes())
+    lora = {p: tuple(x.shape) for p, x in expected.items() if pi05.is_lora_path(p)}
+    if not lora or set(lora) & set(params_io.stored_shapes(path)):
+        return params_io.restore_params(path, expected=model.param_shapes())
+    plain = params_io.unflatten({p: x for p, x in expected.items() if p not in lora})
+    params = params_io.flatten(params_io.restore_params(path, expected=plain))
+    params.update(pi05.init_lora_leaves(model.config, lora, rng))
+    return params_io.unflatten(params)
 
 
 # --- the step -----------------------------------------------------------------------------------------------

@@ -1,0 +1,93 @@
+"""Where a run's first weights come from: the LoRA baseline on a plain pi0.5 base (openpi fills the missing
+LoRA factors from a fresh init) and what its steps train; EMA off for LoRA (DESIGN.md §3)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from priorvla_jax.models import checkpoint as params_io
+from priorvla_jax.models import param_labels
+from priorvla_jax.training import config as config_lib
+from priorvla_jax.training import sources
+from priorvla_jax.training import state as state_lib
+from priorvla_jax.training import trainer
+
+LORA_STDDEV = 0.01  # DESIGN.md §3: A and B both N(0, 0.01^2)
+PROJECTIONS = ("action_in_proj", "time_mlp_in", "time_mlp_out", "action_out_proj")
+
+
+def _is_lora(path: str) -> bool:
+    leaf = path.split("/")[-1]
+    return leaf in ("lora_a", "lora_b") or leaf.endswith(("_lora_a", "_lora_b"))
+
+
+def _lora_trains(path: str) -> bool:
+    """DESIGN.md §3, written out independently of param_labels: LoRA factors, SigLIP, projections."""
+    return _is_lora(path) or path.startswith("PaliGemma/img/") or path.split("/")[0] in PROJECTIONS
+
+
+def test_every_lora_config_trains_without_ema():
+    lora = [n for n in config_lib.names()
+            if isinstance(config_lib.get_config(n).model, param_labels.Pi05FinetuneSpec)
+            and config_lib.get_config(n).model.mode == "lora"]
+    assert {"pi05_lora_sim", "pi05_lora_tiny", "pi05_lora_robotwin_standard"} <= set(lora)
+    assert {n: config_lib.get_config(n).ema_decay for n in lora} == {n: None for n in lora}
+    # ... and nothing else lost its EMA.
+    assert config_lib.get_config("priorvla_sim").ema_decay == 0.99
+
+
+def test_lora_starts_from_the_shipped_plain_base_and_trains_only_lora_siglip_projections(tmp_path):
+    cfg = config_lib.get_config("pi05_lora_sim")
+    base_dir = config_lib.get_config("priorvla_sim").weights.path
+    base = params_io.flatten(params_io.restore_params(base_dir))
+    assert not any(_is_lora(p) for p in base)  # a plain pi0.5 checkpoint
+
+    model = cfg.build_model()
+    start = params_io.flatten(trainer.initial_params(cfg, model))
+    expected = params_io.flatten(model.param_shapes())
+    assert set(start) == set(expected)
+    lora_paths = sorted(p for p in start if _is_lora(p))
+    assert set(start) - set(base) == set(lora_paths) and len(lora_paths) == 20  # 2 experts x (q, kv, attn_vec, gating, linear) x (a, b)
+    for p in base:
+        np.testing.assert_array_equal(np.asarray(start[p]), base[p], err_msg=p)
+    for p in lora_paths:
+        x = np.asarray(start[p], np.float64)
+        assert x.shape == tuple(expected[p].shape), p
+        # N(0, 0.01^2): mean within 5 standard errors, standard deviation within 10%.
+        assert abs(x.mean()) < 5 * LORA_STDDEV / np.sqrt(x.size), (p, x.mean())
+        assert abs(x.std() / LORA_STDDEV - 1) < 0.1, (p, x.std())
+    firsts = [float(np.asarray(start[p]).reshape(-1)[0]) for p in lora_paths]
+    assert len(set(firsts)) == len(firsts)  # an independent draw per leaf
+
+    run_cfg = dataclasses.replace(
+        cfg, exp_name="lora", checkpoint_dir=str(tmp_path / "ckpt"), num_train_steps=2, log_interval=1,
+        save_interval=1000, loader=dataclasses.replace(cfg.loader, global_batch_size=2),
+    )
+    result = trainer.train(run_cfg, source=sources.SyntheticSource(cfg.base, 2, seed=0, num_examples=4), progress=False)
+    state = result["state"]
+    assert state.ema is None  # EMA off for LoRA
+    trains = {p for p in start if _lora_trains(p)}
+    assert set(state.trainable) == trains and set(state.frozen) == set(start) - trains
+    unchanged = {p for p in trains if np.array_equal(np.asarray(state.trainable[p]), np.asarray(start[p], np.float32))}
+    assert not unchanged, sorted(unchanged)[:5]
+    # Frozen leaves are stored in bfloat16: the start rounded to it, bit for bit, after the steps.
+    bf16 = jax.numpy.bfloat16
+    for p, x in state.frozen.items():
+        assert x.dtype == bf16, p
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(start[p]).astype(bf16), err_msg=p)
+
+
+def test_a_partial_lora_checkpoint_is_a_mismatch(tmp_path):
+    """Some LoRA factors stored but not all: neither a plain base nor a LoRA checkpoint."""
+    cfg = config_lib.get_config("pi05_lora_tiny")
+    model = cfg.build_model()
+    params = params_io.flatten(jax.jit(model.init)(jax.random.key(0)))
+    dropped = sorted(p for p in params if _is_lora(p))[0]
+    params_io.save_params(tmp_path / "params", params_io.unflatten({p: np.asarray(x) for p, x in params.items() if p != dropped}))
+    cfg = dataclasses.replace(cfg, weights=config_lib.WeightsConfig("openpi", str(tmp_path / "params")))
+    with pytest.raises(params_io.ParamMismatchError, match=f"missing \\(1\\): {dropped}"):
+        trainer.initial_params(cfg, model)
