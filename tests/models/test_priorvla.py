@@ -328,16 +328,48 @@ def test_init_from_pi05(s):
     assert abs(float(jnp.std(big["scene_queries"])) - priorvla.QUERY_STDDEV) < 0.002
 
 
-def test_random_and_absent_prior_expert(s):
-    rnd_cfg = priorvla.PriorVLAConfig(base=s.base, n_sq=4, n_mq=3, n_aq=2, prior_expert="random", random_pe_seed=7)
-    rnd = checkpoint.flatten(priorvla.PriorVLA(rnd_cfg).init_from_pi05(s.pi05_params, jax.random.key(2)))
-    fresh = checkpoint.flatten(jax.jit(s.model.pi05.init)(jax.random.key(7)))
-    flat = checkpoint.flatten(s.params)
-    for p in _pe_paths(s.params):
-        np.testing.assert_array_equal(np.asarray(rnd[p]), np.asarray(fresh[p]), err_msg=p)
-        np.testing.assert_array_equal(np.asarray(rnd[priorvla._as_adaptation_path(p)]), np.asarray(flat[p]))
-    assert not np.array_equal(np.asarray(rnd["action_in_proj/kernel"]), np.asarray(flat["action_in_proj/kernel"]))
+def _mq_output(model, params, s, x_t):
+    return np.asarray(jax.jit(lambda p, x: model.forward(p, s.obs, x, s.time)["hidden"]["MQ"])(params, x_t))
 
+
+@pytest.mark.parametrize("pretrained", ["nondegenerate", "fresh"])
+def test_random_prior_expert_computes_something(s, pretrained):
+    """Random PE (DESIGN.md §3): every PE leaf re-drawn N(mean, std^2) of the leaf it replaces (a leaf with
+    nothing to match, e.g. a fresh base's zero adaRMS kernels, gets a fan-in scaled draw), so the frozen
+    random branch is not the identity: MQ's output depends on x_t, as it does with the pretrained PE."""
+    pi05_params = s.pi05_params if pretrained == "nondegenerate" else jax.jit(s.model.pi05.init)(jax.random.key(0))
+    cfg = priorvla.PriorVLAConfig(base=s.base, n_sq=4, n_mq=3, n_aq=2, prior_expert="random", random_pe_seed=7)
+    model = priorvla.PriorVLA(cfg)
+    rnd = checkpoint.flatten(model.init_from_pi05(pi05_params, jax.random.key(2)))
+    base = checkpoint.flatten(pi05_params)
+    pe = [p for p in base if priorvla.is_prior_expert_path(p)]
+    assert any("Dense_0/kernel" in p for p in pe)  # the adaRMS modulation is among them
+    for p in pe:
+        x, ref = np.asarray(rnd[p], np.float64), np.asarray(base[p], np.float64)
+        assert x.shape == ref.shape and not np.any(x == ref), p  # every element re-drawn
+        np.testing.assert_array_equal(np.asarray(rnd[priorvla._as_adaptation_path(p)]), base[p])  # AE = a copy
+        if ref.std() > 0 and x.size >= 256:  # moments of the leaf it replaces (5 standard errors / 15%)
+            assert abs(x.mean() - ref.mean()) < 5 * ref.std() / np.sqrt(x.size), p
+            assert abs(x.std() / ref.std() - 1) < 0.15, p
+        if "Dense_0/kernel" in p:  # non-zero gates of a sensible scale: at least LeCun's 1/sqrt(fan_in)/2
+            assert x.std() > (ref.std() if ref.std() > 0 else 0.5 / np.sqrt(x.shape[-2])) * 0.85, p
+    for p in set(base) - set(pe):
+        np.testing.assert_array_equal(np.asarray(rnd[p]), base[p], err_msg=p)  # nothing else is touched
+    again = checkpoint.flatten(model.init_from_pi05(pi05_params, jax.random.key(3)))
+    for p in pe:  # a function of random_pe_seed (not of the query key)
+        np.testing.assert_array_equal(np.asarray(again[p]), np.asarray(rnd[p]))
+
+    params = checkpoint.unflatten(rnd)
+    x_t2 = jax.random.normal(jax.random.key(11), s.x_t.shape)
+    mq1, mq2 = _mq_output(model, params, s, s.x_t), _mq_output(model, params, s, x_t2)
+    assert np.max(np.abs(mq1 - mq2)) > 1e-2 * np.max(np.abs(mq1)), "MQ ignores x_t: the random PE is inert"
+    if pretrained == "nondegenerate":
+        pm1, pm2 = _mq_output(s.model, s.params, s, s.x_t), _mq_output(s.model, s.params, s, x_t2)
+        assert np.max(np.abs(pm1 - pm2)) > 1e-2 * np.max(np.abs(pm1))  # as with the pretrained PE
+        assert np.max(np.abs(mq1 - pm1)) > 1e-2 * np.max(np.abs(pm1))  # but it is another function
+
+
+def test_absent_prior_expert(s):
     none_cfg = priorvla.PriorVLAConfig(base=s.base, n_sq=4, n_mq=0, n_aq=2, prior_expert="none")
     none_model = priorvla.PriorVLA(none_cfg)
     none = checkpoint.flatten(none_model.init_from_pi05(s.pi05_params, jax.random.key(2)))

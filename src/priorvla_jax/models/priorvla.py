@@ -56,8 +56,8 @@ class PriorVLAConfig:
     n_sq: int = 32
     n_mq: int = 16
     n_aq: int = 16
-    # Where the PE comes from: the pretrained action expert, re-drawn with a fresh model's initialisers
-    # (the Random-PE ablation), or no PE at all (w/o PE: no `_1` weights, no Motor Queries).
+    # Where the PE comes from: the pretrained action expert, re-drawn at random from `random_pe_seed`
+    # (the Random-PE ablation, `random_prior_expert`), or no PE at all (w/o PE: no `_1` weights, no MQ).
     prior_expert: Literal["pretrained", "random", "none"] = "pretrained"
     random_pe_seed: int = 0
     trainable_prior_expert: bool = False
@@ -111,6 +111,33 @@ def _as_adaptation_path(path: str) -> str:
     return "/".join(_EXPERT_1.sub(r"\1_2", p) if i >= 2 else p for i, p in enumerate(parts))
 
 
+def random_prior_expert(pretrained: dict, seed: int) -> dict:
+    """The Random-PE ablation's frozen branch (DESIGN.md §3): each PE leaf drawn N(mean, s^2) with the mean
+    and standard deviation s of the pretrained leaf it replaces (over all its elements), so the random
+    branch works at the pretrained one's scale. A fresh model's initialisers would not do: openpi
+    zero-initialises the adaRMS modulation, which makes every PE layer the identity (MQ would read
+    constants). A constant leaf has no spread to match (a from-scratch base's zero modulation kernels and
+    biases); it gets what `init_utils.nondegenerate` draws: kernels N(0, 1/fan_in), biases N(0, 0.05^2),
+    scales c + N(0, 0.1^2). Only the PE's own leaves are drawn (one key per leaf, from `seed`).
+    """
+    key = jax.random.key(seed)
+    out = {}
+    for i, path in enumerate(sorted(pretrained)):
+        x = jnp.asarray(pretrained[path])
+        x32 = x.astype(jnp.float32)
+        noise = jax.random.normal(jax.random.fold_in(key, i), x.shape, jnp.float32)
+        mean, std = jnp.mean(x32), jnp.std(x32)
+        if path.endswith("/kernel") and x.ndim >= 2:
+            constant_case = noise / np.sqrt(x.shape[-2])
+        elif path.endswith("/bias"):
+            constant_case = 0.05 * noise
+        else:
+            constant_case = mean + 0.1 * noise
+        # jnp.where, not a Python branch: this also runs under jax.eval_shape (param_shapes).
+        out[path] = jnp.where(std > 0, mean + std * noise, constant_case).astype(x.dtype)
+    return out
+
+
 class PriorVLA:
     """The PriorVLA model, functional: every method takes the parameter tree."""
 
@@ -142,8 +169,7 @@ class PriorVLA:
         if c.prior_expert == "pretrained":
             out.update({p: flat[p] for p in pe_paths})
         elif c.prior_expert == "random":
-            fresh = checkpoint.flatten(jax.jit(self.pi05.init)(jax.random.key(c.random_pe_seed)))
-            out.update({p: fresh[p] for p in pe_paths})
+            out.update(random_prior_expert({p: flat[p] for p in pe_paths}, c.random_pe_seed))
         widths = {VLM: c.base.vlm.width, PE: c.base.action_expert.width, AE: c.base.action_expert.width}
         keys = jax.random.split(rng, len(_QUERY_OF_GROUP))
         for key, (group, (name, expert)) in zip(keys, _QUERY_OF_GROUP.items(), strict=True):

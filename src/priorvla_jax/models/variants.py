@@ -29,7 +29,7 @@ VARIANTS: dict[str, tuple[str, Callable[[Pi05Config], ModelSpec]]] = {
         "w/o PE: no Prior Expert, no Motor Queries",
         lambda b: PriorVLAConfig(base=b, prior_expert="none", n_mq=0),
     ),
-    "priorvla_random_pe": ("Random PE: PE re-drawn from a fresh init, frozen", lambda b: PriorVLAConfig(base=b, prior_expert="random")),
+    "priorvla_random_pe": ("Random PE: each PE leaf re-drawn N(mean, std^2) of the pretrained leaf, frozen", lambda b: PriorVLAConfig(base=b, prior_expert="random")),
     "priorvla_trainable_pe": ("Trainable PE: + PE and its projections", lambda b: PriorVLAConfig(base=b, trainable_prior_expert=True)),
     "priorvla_no_sq": ("w/o SQ", lambda b: PriorVLAConfig(base=b, n_sq=0)),
     "priorvla_no_mq": ("w/o MQ (nothing reads the PE: it is not run)", lambda b: PriorVLAConfig(base=b, n_mq=0)),
