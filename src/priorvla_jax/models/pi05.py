@@ -135,12 +135,21 @@ def interpolate(noise, actions, time):
     return t * noise + (1 - t) * actions, noise - actions
 
 
+def masked_loss_sum(per_step, action_is_pad=None):
+    """per_step: [B, H] -> (sum over the counted steps, their count): every step, or only the valid ones
+    with pad flags. Sums and counts add up over micro-batches; their ratio is the masked mean."""
+    if action_is_pad is None:
+        return jnp.sum(per_step), jnp.asarray(per_step.size, jnp.float32)
+    valid = ~action_is_pad
+    return jnp.sum(jnp.where(valid, per_step, 0.0)), jnp.sum(valid).astype(jnp.float32)
+
+
 def masked_mean_loss(per_step, action_is_pad=None):
     """per_step: [B, H] -> scalar: mean over all steps, or over valid steps (sum / count) with pad flags."""
     if action_is_pad is None:
         return jnp.mean(per_step)
-    valid = ~action_is_pad
-    return jnp.sum(jnp.where(valid, per_step, 0.0)) / jnp.maximum(jnp.sum(valid), 1)
+    total, count = masked_loss_sum(per_step, action_is_pad)
+    return total / jnp.maximum(count, 1)
 
 
 def euler_sample(velocity_fn, noise, num_steps: int):

@@ -80,18 +80,21 @@ def restore_pi05(path, model: pi05.Pi05, rng) -> dict:
 def make_train_step(config: TrainConfig, model, tx: optax.GradientTransformation):
     """(state, batch) -> (state, metrics). The batch is the loader's dict; noise and time are drawn for the
     whole global batch from fold_in(seed, step) (or taken from the batch's optional "noise" and "time"),
-    then split into micro-batches, so accumulation equals one big batch."""
+    then split into micro-batches; each adds its loss sum over the global count of (valid) steps, so
+    accumulation equals one big batch, the masked mean included."""
     schedule = lr_schedule(config.optimizer)
     accum = config.grad_accum_steps
     base_key = jax.random.key(config.seed)
 
-    def loss_fn(trainable, frozen, batch, noise, time):
+    def loss_fn(trainable, frozen, batch, noise, time, count):
+        """This (micro-)batch's share of the global mean: its loss sum over the global count, so that the
+        shares (and their gradients) of the micro-batches add up to the global masked mean exactly."""
         params = state_lib.merge(trainable, frozen)
         per_step = model.compute_loss(
             params, None, Observation.from_batch(batch), batch["actions"], noise=noise, time=time
         )
-        pad = batch["action_is_pad"] if config.mask_padded_actions else None
-        return pi05.masked_mean_loss(per_step, pad)
+        total, _ = pi05.masked_loss_sum(per_step, batch["action_is_pad"] if config.mask_padded_actions else None)
+        return total / count
 
     def train_step(state: state_lib.TrainState, batch):
         rng = jax.random.fold_in(base_key, state.step)
@@ -100,20 +103,22 @@ def make_train_step(config: TrainConfig, model, tx: optax.GradientTransformation
         else:
             noise, time = pi05.flow_matching_draws(rng, batch["actions"])
         grad_fn = jax.value_and_grad(loss_fn)
+        # The count of the global batch (all steps, or the valid ones): every micro-batch divides by it.
+        pad = batch["action_is_pad"] if config.mask_padded_actions else None
+        count = jnp.maximum(pi05.masked_loss_sum(jnp.zeros(batch["action_is_pad"].shape), pad)[1], 1.0)
         if accum == 1:
-            loss, grads = grad_fn(state.trainable, state.frozen, batch, noise, time)
+            loss, grads = grad_fn(state.trainable, state.frozen, batch, noise, time, count)
         else:
             micro = jax.tree.map(lambda x: x.reshape(accum, x.shape[0] // accum, *x.shape[1:]), (batch, noise, time))
 
             def body(carry, mb):
                 loss_sum, grad_sum = carry
                 b, n, t = mb
-                loss, grads = grad_fn(state.trainable, state.frozen, b, n, t)
+                loss, grads = grad_fn(state.trainable, state.frozen, b, n, t, count)
                 return (loss_sum + loss, jax.tree.map(jnp.add, grad_sum, grads)), None
 
             zeros = jax.tree.map(jnp.zeros_like, state.trainable)
             (loss, grads), _ = jax.lax.scan(body, (jnp.zeros((), jnp.float32), zeros), micro)
-            loss, grads = loss / accum, jax.tree.map(lambda g: g / accum, grads)
         updates, opt_state = tx.update(grads, state.opt_state, state.trainable)
         trainable = optax.apply_updates(state.trainable, updates)
         ema = state.ema
