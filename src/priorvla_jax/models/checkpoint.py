@@ -15,8 +15,10 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from priorvla_jax.errors import UserError
 
-class ParamMismatchError(ValueError):
+
+class ParamMismatchError(UserError, ValueError):
     """The checkpoint's parameter tree differs from the model's."""
 
 
@@ -67,6 +69,7 @@ def compare_trees(actual: Mapping[str, tuple], expected: Mapping[str, tuple], wh
             f"  mis-shaped ({len(misshaped)}): "
             + ", ".join(f"{p} has {tuple(actual[p])}, expected {tuple(expected[p])}" for p in misshaped)
         )
+    lines.append("  (was it written for another model config? Use the config it was trained with.)")
     raise ParamMismatchError("\n".join(lines))
 
 

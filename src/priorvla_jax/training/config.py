@@ -13,6 +13,7 @@ from typing import Literal
 from priorvla_jax.data.config import DataConfig, LoaderConfig
 from priorvla_jax.data.lerobot_source import DatasetSpec
 from priorvla_jax.data.tokenizer import TINY_TOKENIZER_PATH
+from priorvla_jax.errors import UserError
 from priorvla_jax.models import configs as model_configs
 from priorvla_jax.models import param_labels
 from priorvla_jax.models import variants
@@ -113,10 +114,19 @@ def names() -> list[str]:
     return sorted(_REGISTRY)
 
 
+class UnknownConfigError(UserError, KeyError):
+    """No registered config has this name (the message lists the closest)."""
+
+    def __str__(self) -> str:  # KeyError would repr() the message.
+        return str(self.args[0]) if self.args else ""
+
+
 def get_config(name: str) -> TrainConfig:
     if name not in _REGISTRY:
         close = difflib.get_close_matches(name, _REGISTRY, n=5, cutoff=0.4)
-        raise KeyError(f"unknown config {name!r}; closest: {close or names()[:10]} (python train.py --help lists all)")
+        raise UnknownConfigError(
+            f"unknown config {name!r}; closest: {close or names()[:10]} (python train.py --help lists all)"
+        )
     return _REGISTRY[name]
 
 

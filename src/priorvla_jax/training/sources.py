@@ -5,10 +5,9 @@ actions, action_is_pad)."""
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
+from priorvla_jax.data.errors import NormStatsError
 from priorvla_jax.models.pi05 import Pi05Config
 
 
@@ -80,13 +79,36 @@ class SyntheticSource:
         pass
 
 
+def norm_stats_text(data_config, config_name: str | None = None) -> str:
+    """The text of the norm stats file a run normalises with (and copies into every checkpoint's assets).
+    A missing file is an error naming it and the command that writes it: a checkpoint without its
+    normalisation cannot be served."""
+    path = data_config.norm_stats_file()
+    if path.is_file():
+        return path.read_text()
+    command = f"python -m priorvla_jax.data.compute_norm_stats --config {config_name or '<config>'}"
+    if data_config.base_checkpoint_dir:
+        raise NormStatsError(
+            f"norm stats not found: {path}. The config reuses the base checkpoint's stats "
+            f"(data.base_checkpoint_dir={data_config.base_checkpoint_dir}), which has no "
+            f"assets/{data_config.resolved_asset_id()}/norm_stats.json. Put the base's stats there, or compute "
+            f"this dataset's with `{command}` and train with `--data.base-checkpoint-dir None`."
+        )
+    raise NormStatsError(
+        f"norm stats not found: {path}. Compute them with `{command}` (it writes that file), or point "
+        "--data.assets-dir at a folder holding <asset_id>/norm_stats.json."
+    )
+
+
 class LeRobotBatches:
     """The real pipeline (data issue): `DataLoader.batch_at`, with the norm stats it normalised with."""
 
-    def __init__(self, data_config, loader_config):
+    def __init__(self, data_config, loader_config, *, config_name: str | None = None):
         from priorvla_jax.data.loader import DataLoader
 
         self.data_config = data_config
+        # Read before the loader parses the same file: what the checkpoints' assets will hold.
+        self._norm_stats_text = norm_stats_text(data_config, config_name)
         self.loader = DataLoader(data_config, loader_config)
 
     def batch_at(self, step: int) -> dict:
@@ -96,9 +118,8 @@ class LeRobotBatches:
         """Batches of start_step, start_step + 1, ... from the loader's workers, `prefetch` steps ahead."""
         return self.loader.iterate(start_step, num_steps)
 
-    def norm_stats_json(self) -> str | None:
-        path = self.data_config.norm_stats_file()
-        return path.read_text() if path.is_file() else json.dumps({"norm_stats": {}})
+    def norm_stats_json(self) -> str:
+        return self._norm_stats_text
 
     def close(self) -> None:
         self.loader.close()

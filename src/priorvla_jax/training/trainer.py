@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from priorvla_jax.errors import UserError
 from priorvla_jax.models import checkpoint as params_io
 from priorvla_jax.models import param_labels
 from priorvla_jax.models import pi05
@@ -32,12 +33,16 @@ from priorvla_jax.training.config import TrainConfig
 from priorvla_jax.training.optimizer import lr_schedule, make_optimizer
 
 
-class NonFiniteError(FloatingPointError):
+class NonFiniteError(UserError, FloatingPointError):
     """A non-finite loss or gradient norm; training stops and the last good checkpoint stays as it was."""
 
 
-class ExperimentExistsError(FileExistsError):
-    pass
+class ExperimentExistsError(UserError, FileExistsError):
+    """The experiment directory holds a run; --resume or --overwrite says what to do with it."""
+
+
+class UsageError(UserError, ValueError):
+    """Options that do not go together (or a required one missing)."""
 
 
 # --- weights ------------------------------------------------------------------------------------------------
@@ -183,21 +188,35 @@ def _restore(step_dir: pathlib.Path, state: state_lib.TrainState, model) -> stat
 # --- the loop -----------------------------------------------------------------------------------------------
 
 
-def _prepare_exp_dir(config: TrainConfig, *, resume: bool, overwrite: bool) -> pathlib.Path:
+def _check_exp_dir(config: TrainConfig, *, resume: bool, overwrite: bool) -> tuple[pathlib.Path, bool]:
+    """-> (the experiment directory, whether to replace what is there). Creates nothing: `_make_exp_dir`
+    does once the run has started, so a failed start (missing norm stats, a bad checkpoint) leaves
+    nothing that blocks its rerun. A directory in which nothing was trained (no checkpoint, no logged
+    step: e.g. one an interrupted start left) is reused."""
     if not config.exp_name:
-        raise ValueError("--exp-name is required (checkpoints go to <checkpoint_dir>/<config>/<exp_name>/)")
+        raise UsageError("--exp-name is required (checkpoints go to <checkpoint_dir>/<config>/<exp_name>/)")
     exp_dir = checkpoints.experiment_dir(config.checkpoint_dir, config.name, config.exp_name)
     if resume and overwrite:
-        raise ValueError("--resume and --overwrite are exclusive")
-    if exp_dir.exists() and not resume:
-        if not overwrite:
-            raise ExperimentExistsError(
-                f"experiment directory {exp_dir} exists: pass --resume to continue it or --overwrite to replace it"
-            )
+        raise UsageError("--resume and --overwrite are exclusive")
+    if not exp_dir.exists() or resume:
+        return exp_dir, False
+    if not overwrite and not _nothing_trained(exp_dir):
+        raise ExperimentExistsError(
+            f"experiment directory {exp_dir} exists: pass --resume to continue it or --overwrite to replace it"
+        )
+    return exp_dir, True
+
+
+def _nothing_trained(exp_dir: pathlib.Path) -> bool:
+    metrics = exp_dir / "metrics.jsonl"
+    return not checkpoints.saved_steps(exp_dir) and not (metrics.is_file() and metrics.stat().st_size)
+
+
+def _make_exp_dir(exp_dir: pathlib.Path, *, replace: bool) -> None:
+    if replace:
         shutil.rmtree(exp_dir)
     exp_dir.mkdir(parents=True, exist_ok=True)
     checkpoints.remove_partial_saves(exp_dir)
-    return exp_dir
 
 
 def make_source(config: TrainConfig):
@@ -207,7 +226,7 @@ def make_source(config: TrainConfig):
     loader = dataclasses.replace(
         config.loader, seed=config.seed, host_index=jax.process_index(), host_count=jax.process_count()
     )
-    return LeRobotBatches(config.data, loader)
+    return LeRobotBatches(config.data, loader, config_name=config.name)
 
 
 def train(
@@ -230,35 +249,41 @@ def train(
     devices: the devices of the mesh (default all).
     fsdp_min_size: arrays with at least this many elements are sharded over the FSDP axis.
     """
-    exp_dir = _prepare_exp_dir(config, resume=resume, overwrite=overwrite)
-    (exp_dir / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2, default=str))
+    exp_dir, replace = _check_exp_dir(config, resume=resume, overwrite=overwrite)
     model = config.build_model()
     mesh = sharding.make_mesh(config.fsdp_devices, devices)
     owns_source = source is None
     source = make_source(config) if owns_source else source
-    assets = {}
-    stats = source.norm_stats_json()
-    if stats is not None:
-        assets[f"{config.data.resolved_asset_id()}/norm_stats.json"] = stats
+    try:
+        assets = {}
+        stats = source.norm_stats_json()
+        if stats is not None:
+            assets[f"{config.data.resolved_asset_id()}/norm_stats.json"] = stats
+        done = checkpoints.saved_steps(exp_dir)
+        abstract_state, _ = init_state(config, model.param_shapes())
+        shardings = state_shardings(abstract_state, mesh, fsdp_min_size)
+        if resume and done:
+            state, tx = init_state(config, model.param_shapes())  # abstract: the structure to restore into
+            state = _restore(exp_dir / str(done[-1]), state, model)
+        else:
+            state, tx = init_state(config, initial_params(config, model) if params is None else params)
+        state = jax.device_put(state, shardings)
+        step_fn = jax.jit(
+            make_train_step(config, model, tx),
+            in_shardings=(shardings, sharding.batch_sharding(mesh)),
+            out_shardings=(shardings, sharding.replicated(mesh)),
+            donate_argnums=0,
+        )
+    except BaseException:
+        if owns_source:
+            source.close()
+        raise
+    # The data, the weights and the state are in place: the run starts, and only now gets its directory.
+    _make_exp_dir(exp_dir, replace=replace)
+    (exp_dir / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2, default=str))
     selection = getattr(getattr(source, "loader", None), "selection", None)
     if selection is not None:
         selection.save(exp_dir / "episodes.json")
-
-    done = checkpoints.saved_steps(exp_dir)
-    abstract_state, _ = init_state(config, model.param_shapes())
-    shardings = state_shardings(abstract_state, mesh, fsdp_min_size)
-    if resume and done:
-        state, tx = init_state(config, model.param_shapes())  # abstract: the structure to restore into
-        state = _restore(exp_dir / str(done[-1]), state, model)
-    else:
-        state, tx = init_state(config, initial_params(config, model) if params is None else params)
-    state = jax.device_put(state, shardings)
-    step_fn = jax.jit(
-        make_train_step(config, model, tx),
-        in_shardings=(shardings, sharding.batch_sharding(mesh)),
-        out_shardings=(shardings, sharding.replicated(mesh)),
-        donate_argnums=0,
-    )
 
     start = int(state.step)
     end = config.num_train_steps if stop_after is None else min(config.num_train_steps, start + stop_after)

@@ -1,0 +1,35 @@
+"""Errors a user fixes (a missing file, a config value, a checkpoint that does not fit the config).
+
+Every such error class derives from `UserError` (and from the builtin it refines, so `except ValueError`
+and friends keep working). The command-line entry points print a `UserError`, or a `FileNotFoundError`
+(it names the file), as one message and exit with status 1; `--debug` shows the traceback. Anything else
+is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from collections.abc import Iterator
+
+
+class UserError(Exception):
+    """The user's to fix; the message says what is wrong, where, and what to do."""
+
+
+# What the entry points report as one message.
+REPORTED = (UserError, FileNotFoundError)
+
+
+@contextlib.contextmanager
+def reported_as_message(*, debug: bool, prog: str) -> Iterator[None]:
+    """Within the block, a user's mistake becomes `<prog>: error: <message>` on stderr and SystemExit(1);
+    with debug it propagates with its traceback."""
+    try:
+        yield
+    except REPORTED as err:
+        if debug:
+            raise
+        text = str(err) or type(err).__name__
+        print(f"{prog}: error: {text}\n(run with --debug for the traceback)", file=sys.stderr)
+        raise SystemExit(1) from None
