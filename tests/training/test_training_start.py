@@ -74,3 +74,24 @@ def test_a_failed_start_leaves_no_experiment_dir_and_the_rerun_just_works(lerobo
     # A directory that holds a checkpoint is still protected.
     with pytest.raises(trainer.ExperimentExistsError):
         trainer.train(lerobot_cfg, params=tiny_params, progress=False)
+
+
+def test_train_py_prints_one_message_for_a_user_error_and_the_traceback_with_debug(tmp_path, capsys):
+    import train as train_entry
+
+    args = ["train.py", "priorvla_tiny", "--exp-name", "x", "--checkpoint-dir", str(tmp_path / "ckpt"),
+            "--data.assets-dir", str(tmp_path / "assets"), "--no-progress"]
+    with pytest.raises(SystemExit) as info:
+        train_entry.main(args)
+    assert info.value.code == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "--debug" in err
+    assert str(tmp_path / "assets" / "trossen" / "norm_stats.json") in err
+    assert "python -m priorvla_jax.data.compute_norm_stats --config priorvla_tiny" in err
+    assert not (tmp_path / "ckpt").exists()
+    with pytest.raises(NormStatsError):
+        train_entry.main([*args, "--debug"])
+    # Option mistakes are one message too.
+    with pytest.raises(SystemExit) as info:
+        train_entry.main(["train.py", "priorvla_tiny", "--checkpoint-dir", str(tmp_path / "ckpt")])
+    assert info.value.code == 1 and "--exp-name is required" in capsys.readouterr().err

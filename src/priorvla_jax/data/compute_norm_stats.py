@@ -8,6 +8,9 @@ Action stats are over every step of every chunk (padded steps included, as openp
     python -m priorvla_jax.data.compute_norm_stats --config priorvla_libero_spatial   # a training config's data
     python -m priorvla_jax.data.compute_norm_stats --root /data/libero --policy libero --action-horizon 10 \
         --repack observation/state=observation.state actions=action   # only if the keys differ from the default
+
+A user's mistake (no dataset there, an unknown config) is one message and exit status 1; --debug shows
+its traceback.
 """
 
 from __future__ import annotations
@@ -154,15 +157,21 @@ def main(argv: list[str] | None = None) -> None:
 
     import tyro
 
+    from priorvla_jax.errors import reported_as_message
+
     logging.basicConfig(level=logging.INFO)
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["--config"] or (argv and argv[0].startswith("--config=")):
-        name = argv[1] if argv[:1] == ["--config"] else argv[0].split("=", 1)[1]
-        from priorvla_jax.training.config import get_config
+    # --debug: a user's mistake (no dataset there, an unknown config) shows its traceback, not one message.
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
+    with reported_as_message(debug=debug, prog="compute_norm_stats"):
+        if argv[:1] == ["--config"] or (argv and argv[0].startswith("--config=")):
+            name = argv[1] if argv[:1] == ["--config"] else argv[0].split("=", 1)[1]
+            from priorvla_jax.training.config import get_config
 
-        print(compute_norm_stats(get_config(name).data))
-        return
-    print(compute_norm_stats(tyro.cli(Args, args=argv).data_config()))
+            print(compute_norm_stats(get_config(name).data))
+            return
+        print(compute_norm_stats(tyro.cli(Args, args=argv).data_config()))
 
 
 if __name__ == "__main__":

@@ -30,7 +30,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-batch", type=int, default=1, help="micro-batch up to this many concurrent requests")
     p.add_argument("--batch-timeout-ms", type=float, default=0.0, help="wait this long to fill a micro-batch")
     p.add_argument("--seed", type=int, default=0, help="seeds the noise of requests that carry no noise_seed")
-    p.add_argument("--debug", action="store_true", help="send tracebacks in error frames; verbose logs")
+    p.add_argument(
+        "--debug", action="store_true",
+        help="send tracebacks in error frames; verbose logs; tracebacks of start-up errors",
+    )
     return p
 
 
@@ -61,18 +64,21 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("--max-message-mb must be > 0")
     api_key = args.api_key if args.api_key is not None else os.environ.get(API_KEY_ENV) or None
 
+    from priorvla_jax.errors import reported_as_message
     from priorvla_jax.serving.policy import Policy
     from priorvla_jax.serving.server import MIB, PolicyServer
 
-    policy = Policy.from_checkpoint(
-        args.config,
-        args.checkpoint,
-        num_steps=args.num_steps,
-        param_dtype=args.param_dtype,
-        default_prompt=args.default_prompt,
-        seed=args.seed,
-        batch_sizes=micro_batch_sizes(args.max_batch),
-    )
+    # A wrong config name, checkpoint path or checkpoint: one message, exit status 1 (--debug: traceback).
+    with reported_as_message(debug=args.debug, prog="serve_policy.py"):
+        policy = Policy.from_checkpoint(
+            args.config,
+            args.checkpoint,
+            num_steps=args.num_steps,
+            param_dtype=args.param_dtype,
+            default_prompt=args.default_prompt,
+            seed=args.seed,
+            batch_sizes=micro_batch_sizes(args.max_batch),
+        )
     server = PolicyServer(
         policy,
         host=args.host,
