@@ -52,3 +52,13 @@ def require_key(mapping, key: str, *, where: str):
     except KeyError:
         available = sorted(str(k) for k in mapping.keys())
         raise DataKeyError(f"{where}: missing key {key!r}; available keys: {available}") from None
+
+
+def as_array(value, *, key: str, where: str):
+    """np.asarray(value), or DataShapeError naming the key when the value is no array (e.g. ragged lists)."""
+    import numpy as np
+
+    try:
+        return np.asarray(value)
+    except (ValueError, TypeError) as err:
+        raise DataShapeError(f"{where}: {key!r} is not an array ({err})") from None

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image
 
-from priorvla_jax.data.errors import DataDtypeError, DataShapeError
+from priorvla_jax.data.errors import DataDtypeError, DataShapeError, as_array
 
 
 def to_hwc_uint8(image, *, key: str, layout: str = "auto") -> np.ndarray:
@@ -19,7 +19,7 @@ def to_hwc_uint8(image, *, key: str, layout: str = "auto") -> np.ndarray:
 
     Returns: [H, W, 3] uint8.
     """
-    image = np.asarray(image)
+    image = as_array(image, key=key, where="image")
     if image.ndim != 3:
         raise DataShapeError(f"image {key!r}: expected 3 dims (HWC or CHW with 3 channels), got shape {image.shape}")
     if layout == "auto":

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from priorvla_jax.data.errors import DataDtypeError, DataKeyError, DataShapeError
+from priorvla_jax.data.errors import DataDtypeError, DataKeyError, DataShapeError, as_array
 from priorvla_jax.data.image_tools import to_hwc_uint8
 
 MODEL_CAMERAS: tuple[str, ...] = ("base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb")
@@ -89,7 +89,7 @@ def float_array(value: Any, *, key: str, last_dim: int | None, where: str) -> np
 
     Accepts float32/float64 (any float). `last_dim`: required size of the last axis (None: any).
     """
-    arr = np.asarray(value)
+    arr = as_array(value, key=key, where=where)
     if not np.issubdtype(arr.dtype, np.floating):
         raise DataDtypeError(f"{where}: {key!r} must be float32 or float64, got dtype {arr.dtype}")
     if arr.ndim == 0:

@@ -32,13 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from priorvla_jax.data import image_tools
-from priorvla_jax.data.errors import (
-    DataDtypeError,
-    DataKeyError,
-    DataShapeError,
-    NormStatsError,
-    PromptTooLongError,
-)
+from priorvla_jax.data.errors import InvalidDataError, NormStatsError
 from priorvla_jax.data.normalize import NormStats, check_norm_stats, load_norm_stats, norm_stats_path
 from priorvla_jax.data.transforms import compose, input_transforms, output_transforms
 from priorvla_jax.models import checkpoint
@@ -50,11 +44,14 @@ NOISE_SEED_KEY = "noise_seed"
 _MAX_SEED = 2**64  # seeds are unsigned 64-bit integers
 # Dtype kinds a request may carry: bool, signed/unsigned int, float, bytes, str.
 _ALLOWED_KINDS = "biufSU"
-_DATA_ERRORS = (DataKeyError, DataShapeError, DataDtypeError, PromptTooLongError, KeyError, ValueError, TypeError)
 
 
-class RequestError(ValueError):
-    """The request is malformed; the message names the key and what was expected (sent to the client)."""
+class RequestError(InvalidDataError, ValueError):
+    """The request is malformed; the message names the key and what was expected (sent to the client).
+
+    Raised by the request checks here, and for the transforms' own validation errors (`InvalidDataError`:
+    missing key, shape, dtype, prompt length). Any other exception while serving (a plain KeyError or
+    ValueError from inside a transform is a bug, not the client's fault) is a server error."""
 
 
 class NonFiniteActionsError(RuntimeError):
@@ -296,7 +293,7 @@ class Policy:
             sample = self._inputs(request)
         except RequestError:
             raise
-        except _DATA_ERRORS as err:
+        except InvalidDataError as err:  # the transforms' validation, naming the key: the client's to fix
             raise RequestError(str(err) or type(err).__name__) from err
         self._check_sample(sample)
         noise = noise_for_seed(seed, self.action_horizon, self.model_action_dim)
