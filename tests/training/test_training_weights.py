@@ -91,3 +91,21 @@ def test_a_partial_lora_checkpoint_is_a_mismatch(tmp_path):
     cfg = dataclasses.replace(cfg, weights=config_lib.WeightsConfig("openpi", str(tmp_path / "params")))
     with pytest.raises(params_io.ParamMismatchError, match=f"missing \\(1\\): {dropped}"):
         trainer.initial_params(cfg, model)
+
+
+def test_shipped_paths_do_not_depend_on_the_working_directory(tmp_path, monkeypatch):
+    """The project's own files (the shipped sim base, its norm stats, the tiny tokenizer) are found from
+    any directory; user paths (datasets, checkpoints, assets output) stay relative to the current one."""
+    import pathlib
+
+    repo = pathlib.Path(__file__).resolve().parents[2]
+    monkeypatch.chdir(tmp_path)
+    for name in ("pi05_lora_sim", "priorvla_sim"):
+        cfg = config_lib.get_config(name)
+        assert pathlib.Path(cfg.weights.path) == repo / "pretrained" / "pi05_sim_base" / "params"
+        assert params_io.stored_shapes(cfg.weights.path)  # readable from here
+        assert cfg.data.norm_stats_file() == repo / "pretrained" / "pi05_sim_base" / "assets" / "trossen" / "norm_stats.json"
+        assert cfg.data.norm_stats_file().is_file()
+        assert pathlib.Path(cfg.data.tokenizer_path).is_file()
+        assert cfg.data.dataset.root == "data/aloha_sim_easy_adapt" and cfg.checkpoint_dir == "checkpoints"
+    assert config_lib.get_config("pi05_sim_base").data.assets_dir == "assets/pi05_sim_base"  # an output

@@ -13,6 +13,7 @@ from typing import Literal
 from priorvla_jax.data.config import DataConfig, LoaderConfig
 from priorvla_jax.data.lerobot_source import DatasetSpec
 from priorvla_jax.data.tokenizer import TINY_TOKENIZER_PATH
+from priorvla_jax import paths
 from priorvla_jax.errors import UserError
 from priorvla_jax.models import configs as model_configs
 from priorvla_jax.models import param_labels
@@ -102,8 +103,24 @@ def register(config: TrainConfig) -> TrainConfig:
         # DESIGN.md §3 (openpi's LoRA recipe): EMA off. Applied here so that every LoRA config follows it,
         # whichever block below builds it for all variants; `--ema-decay` still overrides it.
         config = dataclasses.replace(config, ema_decay=None)
+    config = _with_shipped_paths(config)
     _REGISTRY[config.name] = config
     return config
+
+
+def _with_shipped_paths(config: TrainConfig) -> TrainConfig:
+    """Defaults inside the project's shipped folders (the sim base, its stats) -> absolute paths in the
+    repository, so a run finds them from any directory; user paths (datasets, outputs, command-line
+    overrides, which tyro applies after this) stay relative to the current directory."""
+    data = config.data
+    data = dataclasses.replace(
+        data,
+        base_checkpoint_dir=paths.shipped(data.base_checkpoint_dir),
+        tokenizer_path=paths.shipped(data.tokenizer_path),
+        assets_dir=paths.shipped(data.assets_dir),
+    )
+    weights = dataclasses.replace(config.weights, path=paths.shipped(config.weights.path))
+    return dataclasses.replace(config, data=data, weights=weights)
 
 
 def _is_lora(spec) -> bool:
