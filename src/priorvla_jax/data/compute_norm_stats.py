@@ -1,4 +1,5 @@
-"""Computes norm stats for a data config and writes `<assets_dir>/<asset_id>/norm_stats.json` (openpi format).
+"""Computes norm stats for a data config and writes `<assets_dir>/<asset_id>/norm_stats.json` (openpi format;
+`<assets_dir>/<task>/<asset_id>/` for configs that train one model per task).
 
 Streams the selected episodes' numeric columns only (no image is decoded), builds every action chunk
 exactly as LeRobot's delta timestamps do, applies repack -> policy state/actions -> delta actions
@@ -6,6 +7,7 @@ exactly as LeRobot's delta timestamps do, applies repack -> policy state/actions
 Action stats are over every step of every chunk (padded steps included, as openpi computes them).
 
     python -m priorvla_jax.data.compute_norm_stats --config priorvla_libero_spatial   # a training config's data
+    python -m priorvla_jax.data.compute_norm_stats --config priorvla_robotwin_standard --task open_laptop
     python -m priorvla_jax.data.compute_norm_stats --root /data/libero --policy libero --action-horizon 10 \
         --repack observation/state=observation.state actions=action   # only if the keys differ from the default
 
@@ -71,7 +73,7 @@ def compute_stats(
     from tqdm import tqdm
 
     source = source or LeRobotSource(
-        data_config.dataset, action_horizon=data_config.action_horizon, action_key=data_config.action_key()
+        data_config.resolved_dataset(), action_horizon=data_config.action_horizon, action_key=data_config.action_key()
     )
     stats = {"state": RunningStats(num_bins), "actions": RunningStats(num_bins)}
     total = len(source)
@@ -95,7 +97,7 @@ def compute_norm_stats(data_config: DataConfig, *, progress: bool = True) -> pat
     report = check_norm_stats(stats, {"state": policy.state_dim, "actions": policy.action_dim}, data_config.norm_mode)
     for w in report.warnings:
         logger.warning(w)
-    path = save_norm_stats(norm_stats_path(data_config.assets_dir, data_config.resolved_asset_id()), stats)
+    path = save_norm_stats(norm_stats_path(data_config.resolved_assets_dir(), data_config.resolved_asset_id()), stats)
     logger.info("wrote %s", path)
     return path
 
@@ -151,8 +153,9 @@ class Args:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """`--config <training config name>` computes the stats of that config's data (its dataset, episode
-    selection, policy, horizon and assets folder); otherwise the flags of `Args` describe the data."""
+    """`--config <training config name> [--task NAME]` computes the stats of that config's data (its
+    dataset, episode selection, policy, horizon and assets folder; `--task` for configs that train one
+    model per task, e.g. RoboTwin); otherwise the flags of `Args` describe the data."""
     import sys
 
     import tyro
@@ -167,9 +170,15 @@ def main(argv: list[str] | None = None) -> None:
     with reported_as_message(debug=debug, prog="compute_norm_stats"):
         if argv[:1] == ["--config"] or (argv and argv[0].startswith("--config=")):
             name = argv[1] if argv[:1] == ["--config"] else argv[0].split("=", 1)[1]
+            rest = argv[2:] if argv[:1] == ["--config"] else argv[1:]
             from priorvla_jax.training.config import get_config
 
-            print(compute_norm_stats(get_config(name).data))
+            data = get_config(name).data
+            if rest[:1] == ["--task"] and len(rest) == 2:
+                data = dataclasses.replace(data, task=rest[1])
+            elif rest:
+                raise SystemExit(f"compute_norm_stats: after --config NAME only --task TASK is accepted, got {rest}")
+            print(compute_norm_stats(data))
             return
         print(compute_norm_stats(tyro.cli(Args, args=argv).data_config()))
 

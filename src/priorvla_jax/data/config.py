@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import logging
 import pathlib
 from typing import Any, Literal
 
+from priorvla_jax.data.errors import DataKeyError
 from priorvla_jax.data.lerobot_source import DatasetSpec
 from priorvla_jax.data.normalize import (
     NormMode,
@@ -20,6 +22,15 @@ from priorvla_jax.data.tokenizer import DEFAULT_MAX_TOKEN_LEN, PromptTokenizer
 from priorvla_jax.data.transforms import PipelineConfig
 
 logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskData:
+    """One task of a benchmark that trains a model per task (RoboTwin 2.0): its dataset and its prompt."""
+
+    name: str
+    repo_id: str  # the task's LeRobot dataset (resolved in the local LeRobot cache)
+    prompt: str  # for episodes and requests without one
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,6 +54,11 @@ class DataConfig:
       discrete_state_input: pi0.5's prompt with the discretised state (off in openpi's LIBERO pi0.5 recipe).
       default_prompt: used when a sample/request has no prompt (overrides the policy's default).
       image_size: (height, width) after resize-with-pad.
+      task_choices: for benchmarks that train one model per task, the tasks this config can train on
+        (name -> dataset and prompt); `task` picks one (required for training when there are choices). The
+        task's dataset fills `dataset.repo_id` unless the dataset names its own root or repo id, its prompt
+        is the default prompt unless one is set, and its norm stats live in `<assets_dir>/<task>/`.
+      task: the task to train on: the name of one of `task_choices`.
     """
 
     dataset: DatasetSpec = DatasetSpec()
@@ -60,6 +76,42 @@ class DataConfig:
     discrete_state_input: bool = True
     default_prompt: str | None = None
     image_size: tuple[int, int] = (224, 224)
+    task_choices: tuple[TaskData, ...] = ()
+    task: str | None = None
+
+    def selected_task(self, *, required: bool = True) -> TaskData | None:
+        """The chosen task (None without choices). A missing (when required) or unknown choice is an error
+        listing the tasks."""
+        names = [t.name for t in self.task_choices]
+        if not names:
+            if self.task is not None:
+                raise DataKeyError(f"data.task={self.task!r}, but this config has no per-task selection")
+            return None
+        if self.task is None:
+            if not required:
+                return None
+            raise DataKeyError(f"this config trains one model per task: pick one with --data.task NAME; tasks: {names}")
+        for t in self.task_choices:
+            if t.name == self.task:
+                return t
+        close = difflib.get_close_matches(self.task, names, n=3, cutoff=0.5)
+        raise DataKeyError(f"unknown task {self.task!r} (closest: {close}); tasks of this config's dataset: {names}")
+
+    def resolved_dataset(self) -> DatasetSpec:
+        """The dataset to read: the chosen task's unless the dataset spec names its own."""
+        task = self.selected_task()
+        if task is None or self.dataset.root or self.dataset.repo_id:
+            return self.dataset
+        return dataclasses.replace(self.dataset, repo_id=task.repo_id)
+
+    def resolved_default_prompt(self) -> str | None:
+        task = self.selected_task(required=False)
+        return self.default_prompt if self.default_prompt is not None or task is None else task.prompt
+
+    def resolved_assets_dir(self) -> pathlib.Path:
+        """Where compute_norm_stats writes and training reads the stats: per task when there are choices."""
+        task = self.selected_task()
+        return pathlib.Path(self.assets_dir) / task.name if task is not None else pathlib.Path(self.assets_dir)
 
     def make_policy(self) -> PolicySpec:
         import policies  # top-level package, next to src/
@@ -80,7 +132,7 @@ class DataConfig:
         return self.asset_id if self.asset_id is not None else self.make_policy().asset_id
 
     def norm_stats_file(self) -> pathlib.Path:
-        base = pathlib.Path(self.base_checkpoint_dir) / "assets" if self.base_checkpoint_dir else pathlib.Path(self.assets_dir)
+        base = pathlib.Path(self.base_checkpoint_dir) / "assets" if self.base_checkpoint_dir else self.resolved_assets_dir()
         return norm_stats_path(base, self.resolved_asset_id())
 
     def load_norm_stats(self, *, check: bool = True) -> dict[str, NormStats]:
@@ -104,7 +156,7 @@ class DataConfig:
             norm_mode=self.norm_mode,
             model_action_dim=self.model_action_dim,
             image_size=self.image_size,
-            default_prompt=self.default_prompt,
+            default_prompt=self.resolved_default_prompt(),
         )
 
 

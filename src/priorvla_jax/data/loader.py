@@ -76,7 +76,7 @@ class BatchBuilder:
     def __init__(self, data_config: DataConfig, norm_stats: Mapping[str, NormStats] | None = None) -> None:
         self.data_config = data_config
         self.source = LeRobotSource(
-            data_config.dataset, action_horizon=data_config.action_horizon, action_key=data_config.action_key()
+            data_config.resolved_dataset(), action_horizon=data_config.action_horizon, action_key=data_config.action_key()
         )
         pipeline = data_config.pipeline_config(dict(norm_stats) if norm_stats is not None else None)
         self.transform = compose(input_transforms(pipeline, repack=data_config.resolved_repack()))

@@ -10,7 +10,7 @@ import dataclasses
 import difflib
 from typing import Literal
 
-from priorvla_jax.data.config import DataConfig, LoaderConfig
+from priorvla_jax.data.config import DataConfig, LoaderConfig, TaskData
 from priorvla_jax.data.lerobot_source import DatasetSpec
 from priorvla_jax.data.tokenizer import TINY_TOKENIZER_PATH
 from priorvla_jax import paths
@@ -234,7 +234,29 @@ for _suite, _tasks in LIBERO_SUITES.items():
             )
         )
 
-# RoboTwin 2.0 / bimanual ALOHA (AgileX: adapt_to_pi off), per task; few-shot 10, standard 50, large 250.
+# RoboTwin 2.0 / bimanual ALOHA (AgileX: adapt_to_pi off); few-shot 10, standard 50, large 250 demos.
+# One model per task (paper Appendix A): `--data.task <name>` picks the task's LeRobot dataset (clean
+# demos of that task, converted to LeRobot v3.0 under this repo id in the local cache, or give
+# `--data.dataset.root`), its prompt and its own norm-stats folder. The 13 tasks of the paper's main table,
+# by their RoboTwin 2.0 ids (the ablations use a subset of them).
+ROBOTWIN_TASKS: dict[str, str] = {
+    "stack_bowls_two": "stack the two bowls",
+    "stack_blocks_two": "stack the two blocks",
+    "put_object_cabinet": "put the object into the cabinet",
+    "put_bottles_dustbin": "put the bottles into the dustbin",
+    "place_phone_stand": "place the phone on the stand",
+    "place_dual_shoes": "place the two shoes",
+    "place_object_basket": "place the object into the basket",
+    "pick_dual_bottles": "pick up the two bottles",
+    "open_laptop": "open the laptop",
+    "move_can_pot": "move the can next to the pot",
+    "lift_pot": "lift the pot",
+    "handover_mic": "hand over the microphone",
+    "grab_roller": "grab the roller",
+}
+ROBOTWIN_TASK_DATA = tuple(
+    TaskData(name, repo_id=f"robotwin2/aloha_agilex_{name}", prompt=prompt) for name, prompt in ROBOTWIN_TASKS.items()
+)
 _ALOHA_DATA = dict(policy="aloha", policy_options=(("adapt_to_pi", False),), action_horizon=50)
 for _regime, (_episodes, _batch, _opt) in {
     "fewshot": (10, 32, ROBOTWIN_OPTIMIZER),
@@ -248,7 +270,7 @@ for _regime, (_episodes, _batch, _opt) in {
             TrainConfig(
                 name=f"{_variant}_robotwin_{_regime}",
                 model=_spec(_variant, _base("pi05")),
-                data=DataConfig(dataset=DatasetSpec(repo_id="robotwin2/aloha_agilex_task", num_episodes=_episodes), **_ALOHA_DATA),
+                data=DataConfig(dataset=DatasetSpec(num_episodes=_episodes), task_choices=ROBOTWIN_TASK_DATA, **_ALOHA_DATA),
                 loader=LoaderConfig(global_batch_size=_batch, augment=True),
                 optimizer=_opt,
                 weights=WeightsConfig("openpi", OPENPI_PI05_BASE),

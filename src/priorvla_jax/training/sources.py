@@ -87,6 +87,8 @@ def norm_stats_text(data_config, config_name: str | None = None) -> str:
     if path.is_file():
         return path.read_text()
     command = f"python -m priorvla_jax.data.compute_norm_stats --config {config_name or '<config>'}"
+    if data_config.task is not None:
+        command += f" --task {data_config.task}"
     if data_config.base_checkpoint_dir:
         raise NormStatsError(
             f"norm stats not found: {path}. The config reuses the base checkpoint's stats "
