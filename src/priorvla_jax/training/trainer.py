@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from priorvla_jax.errors import UserError
 from priorvla_jax.models import checkpoint as params_io
 from priorvla_jax.models import param_labels
 from priorvla_jax.models import pi05
@@ -32,12 +33,16 @@ from priorvla_jax.training.config import TrainConfig
 from priorvla_jax.training.optimizer import lr_schedule, make_optimizer
 
 
-class NonFiniteError(FloatingPointError):
+class NonFiniteError(UserError, FloatingPointError):
     """A non-finite loss or gradient norm; training stops and the last good checkpoint stays as it was."""
 
 
-class ExperimentExistsError(FileExistsError):
-    pass
+class ExperimentExistsError(UserError, FileExistsError):
+    """The experiment directory holds a run; --resume or --overwrite says what to do with it."""
+
+
+class UsageError(UserError, ValueError):
+    """Options that do not go together (or a required one missing)."""
 
 
 # --- weights ------------------------------------------------------------------------------------------------
@@ -53,11 +58,25 @@ def initial_params(config: TrainConfig, model) -> dict:
         raise ValueError(f"weights.source={w.source!r} needs weights.path (an Orbax params/ directory)")
     if w.source == "openpi":
         base = model.pi05 if isinstance(model, PriorVLA) else model
-        pi05_params = params_io.restore_params(w.path, expected=base.param_shapes())
+        pi05_params = restore_pi05(w.path, base, rng)
         return model.init_from_pi05(pi05_params, rng) if isinstance(model, PriorVLA) else pi05_params
     if w.source == "checkpoint":
         return params_io.restore_params(w.path, expected=model.param_shapes())
     raise ValueError(f"unknown weights.source {w.source!r}; expected none, openpi or checkpoint")
+
+
+def restore_pi05(path, model: pi05.Pi05, rng) -> dict:
+    """A pi0.5 checkpoint for `model`. Under a LoRA model, a plain checkpoint (no LoRA factor at all, e.g.
+    openpi's pi05_base or our shipped bases) gets its LoRA factors from a fresh init, as openpi does;
+    a checkpoint with some but not all of them is a mismatch."""
+    expected = params_io.flatten(model.param_shapes())
+    lora = {p: tuple(x.shape) for p, x in expected.items() if pi05.is_lora_path(p)}
+    if not lora or set(lora) & set(params_io.stored_shapes(path)):
+        return params_io.restore_params(path, expected=model.param_shapes())
+    plain = params_io.unflatten({p: x for p, x in expected.items() if p not in lora})
+    params = params_io.flatten(params_io.restore_params(path, expected=plain))
+    params.update(pi05.init_lora_leaves(model.config, lora, rng))
+    return params_io.unflatten(params)
 
 
 # --- the step -----------------------------------------------------------------------------------------------
@@ -66,18 +85,21 @@ def initial_params(config: TrainConfig, model) -> dict:
 def make_train_step(config: TrainConfig, model, tx: optax.GradientTransformation):
     """(state, batch) -> (state, metrics). The batch is the loader's dict; noise and time are drawn for the
     whole global batch from fold_in(seed, step) (or taken from the batch's optional "noise" and "time"),
-    then split into micro-batches, so accumulation equals one big batch."""
+    then split into micro-batches; each adds its loss sum over the global count of (valid) steps, so
+    accumulation equals one big batch, the masked mean included."""
     schedule = lr_schedule(config.optimizer)
     accum = config.grad_accum_steps
     base_key = jax.random.key(config.seed)
 
-    def loss_fn(trainable, frozen, batch, noise, time):
+    def loss_fn(trainable, frozen, batch, noise, time, count):
+        """This (micro-)batch's share of the global mean: its loss sum over the global count, so that the
+        shares (and their gradients) of the micro-batches add up to the global masked mean exactly."""
         params = state_lib.merge(trainable, frozen)
         per_step = model.compute_loss(
             params, None, Observation.from_batch(batch), batch["actions"], noise=noise, time=time
         )
-        pad = batch["action_is_pad"] if config.mask_padded_actions else None
-        return pi05.masked_mean_loss(per_step, pad)
+        total, _ = pi05.masked_loss_sum(per_step, batch["action_is_pad"] if config.mask_padded_actions else None)
+        return total / count
 
     def train_step(state: state_lib.TrainState, batch):
         rng = jax.random.fold_in(base_key, state.step)
@@ -86,20 +108,22 @@ def make_train_step(config: TrainConfig, model, tx: optax.GradientTransformation
         else:
             noise, time = pi05.flow_matching_draws(rng, batch["actions"])
         grad_fn = jax.value_and_grad(loss_fn)
+        # The count of the global batch (all steps, or the valid ones): every micro-batch divides by it.
+        pad = batch["action_is_pad"] if config.mask_padded_actions else None
+        count = jnp.maximum(pi05.masked_loss_sum(jnp.zeros(batch["action_is_pad"].shape), pad)[1], 1.0)
         if accum == 1:
-            loss, grads = grad_fn(state.trainable, state.frozen, batch, noise, time)
+            loss, grads = grad_fn(state.trainable, state.frozen, batch, noise, time, count)
         else:
             micro = jax.tree.map(lambda x: x.reshape(accum, x.shape[0] // accum, *x.shape[1:]), (batch, noise, time))
 
             def body(carry, mb):
                 loss_sum, grad_sum = carry
                 b, n, t = mb
-                loss, grads = grad_fn(state.trainable, state.frozen, b, n, t)
+                loss, grads = grad_fn(state.trainable, state.frozen, b, n, t, count)
                 return (loss_sum + loss, jax.tree.map(jnp.add, grad_sum, grads)), None
 
             zeros = jax.tree.map(jnp.zeros_like, state.trainable)
             (loss, grads), _ = jax.lax.scan(body, (jnp.zeros((), jnp.float32), zeros), micro)
-            loss, grads = loss / accum, jax.tree.map(lambda g: g / accum, grads)
         updates, opt_state = tx.update(grads, state.opt_state, state.trainable)
         trainable = optax.apply_updates(state.trainable, updates)
         ema = state.ema
@@ -164,21 +188,35 @@ def _restore(step_dir: pathlib.Path, state: state_lib.TrainState, model) -> stat
 # --- the loop -----------------------------------------------------------------------------------------------
 
 
-def _prepare_exp_dir(config: TrainConfig, *, resume: bool, overwrite: bool) -> pathlib.Path:
+def _check_exp_dir(config: TrainConfig, *, resume: bool, overwrite: bool) -> tuple[pathlib.Path, bool]:
+    """-> (the experiment directory, whether to replace what is there). Creates nothing: `_make_exp_dir`
+    does once the run has started, so a failed start (missing norm stats, a bad checkpoint) leaves
+    nothing that blocks its rerun. A directory in which nothing was trained (no checkpoint, no logged
+    step: e.g. one an interrupted start left) is reused."""
     if not config.exp_name:
-        raise ValueError("--exp-name is required (checkpoints go to <checkpoint_dir>/<config>/<exp_name>/)")
+        raise UsageError("--exp-name is required (checkpoints go to <checkpoint_dir>/<config>/<exp_name>/)")
     exp_dir = checkpoints.experiment_dir(config.checkpoint_dir, config.name, config.exp_name)
     if resume and overwrite:
-        raise ValueError("--resume and --overwrite are exclusive")
-    if exp_dir.exists() and not resume:
-        if not overwrite:
-            raise ExperimentExistsError(
-                f"experiment directory {exp_dir} exists: pass --resume to continue it or --overwrite to replace it"
-            )
+        raise UsageError("--resume and --overwrite are exclusive")
+    if not exp_dir.exists() or resume:
+        return exp_dir, False
+    if not overwrite and not _nothing_trained(exp_dir):
+        raise ExperimentExistsError(
+            f"experiment directory {exp_dir} exists: pass --resume to continue it or --overwrite to replace it"
+        )
+    return exp_dir, True
+
+
+def _nothing_trained(exp_dir: pathlib.Path) -> bool:
+    metrics = exp_dir / "metrics.jsonl"
+    return not checkpoints.saved_steps(exp_dir) and not (metrics.is_file() and metrics.stat().st_size)
+
+
+def _make_exp_dir(exp_dir: pathlib.Path, *, replace: bool) -> None:
+    if replace:
         shutil.rmtree(exp_dir)
     exp_dir.mkdir(parents=True, exist_ok=True)
     checkpoints.remove_partial_saves(exp_dir)
-    return exp_dir
 
 
 def make_source(config: TrainConfig):
@@ -188,7 +226,7 @@ def make_source(config: TrainConfig):
     loader = dataclasses.replace(
         config.loader, seed=config.seed, host_index=jax.process_index(), host_count=jax.process_count()
     )
-    return LeRobotBatches(config.data, loader)
+    return LeRobotBatches(config.data, loader, config_name=config.name)
 
 
 def train(
@@ -211,35 +249,41 @@ def train(
     devices: the devices of the mesh (default all).
     fsdp_min_size: arrays with at least this many elements are sharded over the FSDP axis.
     """
-    exp_dir = _prepare_exp_dir(config, resume=resume, overwrite=overwrite)
-    (exp_dir / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2, default=str))
+    exp_dir, replace = _check_exp_dir(config, resume=resume, overwrite=overwrite)
     model = config.build_model()
     mesh = sharding.make_mesh(config.fsdp_devices, devices)
     owns_source = source is None
     source = make_source(config) if owns_source else source
-    assets = {}
-    stats = source.norm_stats_json()
-    if stats is not None:
-        assets[f"{config.data.resolved_asset_id()}/norm_stats.json"] = stats
+    try:
+        assets = {}
+        stats = source.norm_stats_json()
+        if stats is not None:
+            assets[f"{config.data.resolved_asset_id()}/norm_stats.json"] = stats
+        done = checkpoints.saved_steps(exp_dir)
+        abstract_state, _ = init_state(config, model.param_shapes())
+        shardings = state_shardings(abstract_state, mesh, fsdp_min_size)
+        if resume and done:
+            state, tx = init_state(config, model.param_shapes())  # abstract: the structure to restore into
+            state = _restore(exp_dir / str(done[-1]), state, model)
+        else:
+            state, tx = init_state(config, initial_params(config, model) if params is None else params)
+        state = jax.device_put(state, shardings)
+        step_fn = jax.jit(
+            make_train_step(config, model, tx),
+            in_shardings=(shardings, sharding.batch_sharding(mesh)),
+            out_shardings=(shardings, sharding.replicated(mesh)),
+            donate_argnums=0,
+        )
+    except BaseException:
+        if owns_source:
+            source.close()
+        raise
+    # The data, the weights and the state are in place: the run starts, and only now gets its directory.
+    _make_exp_dir(exp_dir, replace=replace)
+    (exp_dir / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2, default=str))
     selection = getattr(getattr(source, "loader", None), "selection", None)
     if selection is not None:
         selection.save(exp_dir / "episodes.json")
-
-    done = checkpoints.saved_steps(exp_dir)
-    abstract_state, _ = init_state(config, model.param_shapes())
-    shardings = state_shardings(abstract_state, mesh, fsdp_min_size)
-    if resume and done:
-        state, tx = init_state(config, model.param_shapes())  # abstract: the structure to restore into
-        state = _restore(exp_dir / str(done[-1]), state, model)
-    else:
-        state, tx = init_state(config, initial_params(config, model) if params is None else params)
-    state = jax.device_put(state, shardings)
-    step_fn = jax.jit(
-        make_train_step(config, model, tx),
-        in_shardings=(shardings, sharding.batch_sharding(mesh)),
-        out_shardings=(shardings, sharding.replicated(mesh)),
-        donate_argnums=0,
-    )
 
     start = int(state.step)
     end = config.num_train_steps if stop_after is None else min(config.num_train_steps, start + stop_after)
