@@ -128,8 +128,11 @@ def test_keep_policy(tmp_path):
     assert checkpoints.saved_steps(exp) == [20000, 21000, 22000, 22500]
 
 
-def test_non_finite_loss_stops_with_the_step_and_keeps_the_last_checkpoint(tmp_path, tiny_params):
-    cfg = tiny_config(tmp_path, num_train_steps=6, save_interval=2)
+@pytest.mark.parametrize("pipelined", [True, False])
+def test_non_finite_loss_stops_with_the_step_and_keeps_the_last_checkpoint(tmp_path, tiny_params, pipelined):
+    """The pipelined loop reads the finite flag one step late; it still names step 3, and the save due at
+    step 4 (after the bad step) is never written."""
+    cfg = tiny_config(tmp_path, num_train_steps=6, save_interval=2, log_interval=100, pipelined_loop=pipelined)
 
     class PoisonedSource(sources.SyntheticSource):
         def batch_at(self, step):
@@ -258,22 +261,3 @@ def test_pipelined_loop_equals_the_synchronous_loop_bit_for_bit_across_a_resume(
     assert len(set(losses(sync))) == 4  # the steps differ (not one batch repeated)
     for path, x in sync["state"].trainable.items():
         np.testing.assert_array_equal(np.asarray(resumed["state"].trainable[path]), np.asarray(x), err_msg=path)
-
-
-@pytest.mark.parametrize("pipelined", [True, False])
-def test_non_finite_loss_is_caught_at_its_step_with_and_without_the_pipeline(tmp_path, tiny_params, pipelined):
-    """The pipelined loop reads the finite flag one step late; it still names step 4 and saves no
-    checkpoint at or after it (save_interval 5 would have saved step 5)."""
-    cfg = tiny_config(tmp_path, num_train_steps=8, save_interval=5, log_interval=100, pipelined_loop=pipelined)
-
-    class PoisonedSource(sources.SyntheticSource):
-        def batch_at(self, step):
-            batch = super().batch_at(step)
-            if step == 4:
-                batch["actions"] = np.full_like(batch["actions"], np.inf)
-            return batch
-
-    with pytest.raises(trainer.NonFiniteError, match="at step 4"):
-        trainer.train(cfg, source=PoisonedSource(cfg.base, 8, seed=0), params=tiny_params, progress=False)
-    exp_dir = checkpoints.experiment_dir(cfg.checkpoint_dir, cfg.name, cfg.exp_name)
-    assert checkpoints.saved_steps(exp_dir) == []
