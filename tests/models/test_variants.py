@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import json
+import math
+
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from priorvla_jax import summary
+from priorvla_jax.models import checkpoint
 from priorvla_jax.models import configs
 from priorvla_jax.models import param_labels
 from priorvla_jax.models import variants
@@ -32,19 +37,66 @@ def test_every_variant_has_an_expected_trainable_set():
     assert set(EXPECTED_TRAINABLE) == set(variants.VARIANTS)
 
 
-def _within(n, target, rel=0.01):
-    return abs(n - target) <= rel * target
+def _openpi_groups(pi05_fixture_dir) -> dict[str, int]:
+    """Parameter counts of openpi's full-size pi0.5 listing, by group, and of the LoRA factors openpi adds
+    (rank 16 on the VLM, 32 on the action expert, on every einsum weight's last two axes)."""
+    listing = json.loads((pi05_fixture_dir / "pi05_base_param_shapes.json").read_text())
+    counts = dict.fromkeys(("vision", "vlm", "expert", "projections", "lora"), 0)
+    for entry in listing["params"]:
+        path, shape = entry["path"], tuple(entry["shape"])
+        parts = path.split("/")
+        n = math.prod(shape)
+        if parts[:2] == ["PaliGemma", "img"]:
+            counts["vision"] += n
+        elif parts[:2] == ["PaliGemma", "llm"]:
+            expert = any(p.endswith("_1") for p in parts[2:])
+            counts["expert" if expert else "vlm"] += n
+            is_einsum = parts[-1] == "w" or parts[-1] in ("gating_einsum", "linear")
+            if is_einsum and "layers" in parts:
+                r = 32 if expert else 16
+                counts["lora"] += math.prod(shape[:-1]) * r + math.prod(shape[:-2]) * r * shape[-1]
+        else:
+            counts["projections"] += n
+    assert sum(counts.values()) - counts["lora"] == listing["totals"]["overall"] == 3_353_433_872
+    return counts
 
 
-def test_full_size_counts():
-    base = configs.get_model_config("pi05")
-    _, _, priorvla = summary.variant_counts("priorvla", base)
-    _, _, trainable_pe = summary.variant_counts("priorvla_trainable_pe", base)
-    _, full_total, full_ft = summary.variant_counts("pi05_full", base)
-    assert _within(priorvla, 845.0e6), priorvla
-    assert _within(trainable_pe, 1275.1e6), trainable_pe
-    assert full_ft == full_total == 3_353_433_872
-    assert abs(priorvla / full_ft - 0.25) <= 0.01
+def _expected_counts(name: str, c: dict[str, int]) -> dict[tuple[str, bool], int]:
+    """{(reporting group, trainable): count} of a full-size variant (DESIGN.md §3), from openpi's listing."""
+    if name == "pi05_full":
+        return {("vision", True): c["vision"], ("vlm", True): c["vlm"], ("action_expert", True): c["expert"],
+                ("projections", True): c["projections"]}
+    if name == "pi05_lora":
+        return {("vision", True): c["vision"], ("vlm", False): c["vlm"], ("action_expert", False): c["expert"],
+                ("projections", True): c["projections"], ("lora", True): c["lora"]}
+    spec = variants.get_variant(name, configs.get_model_config("pi05"))
+    out = {("vision", spec.trainable_vision): c["vision"], ("vlm", False): c["vlm"],
+           ("adaptation_expert", True): c["expert"], ("adaptation_projections", True): c["projections"]}
+    if spec.prior_expert != "none":
+        out[("prior_expert", spec.trainable_prior_expert)] = c["expert"]
+        out[("prior_projections", spec.trainable_prior_expert)] = c["projections"]
+    for group, n, width in (("scene_queries", spec.n_sq, 2048), ("motor_queries", spec.n_mq, 1024),
+                            ("action_queries", spec.n_aq, 1024)):
+        if n:
+            out[(group, True)] = n * width
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(variants.VARIANTS))
+def test_full_size_counts_are_exact_per_group(name, pi05_fixture_dir):
+    spec = variants.get_variant(name, configs.get_model_config("pi05"))
+    by_label = param_labels.count_by(spec, param_labels.build_model(spec).param_shapes())
+    got = {(label.report, label.optimizer != "frozen"): n for label, n in by_label.items()}
+    assert got == _expected_counts(name, _openpi_groups(pi05_fixture_dir))
+
+
+def test_full_size_headline_counts(pi05_fixture_dir):
+    c = _openpi_groups(pi05_fixture_dir)
+    trainable = lambda name: sum(n for (_, t), n in _expected_counts(name, c).items() if t)  # noqa: E731
+    assert trainable("priorvla") == summary.variant_counts("priorvla", configs.get_model_config("pi05"))[2] == 845_000_464
+    assert trainable("priorvla_trainable_pe") == 1_275_098_928
+    assert trainable("pi05_full") == 3_353_433_872
+    assert round(100 * trainable("priorvla") / trainable("pi05_full"), 1) == 25.2
 
 
 @pytest.mark.parametrize("name", sorted(variants.VARIANTS))
@@ -61,22 +113,54 @@ def test_full_size_labels_and_trainable_set(name):
         assert not {"prior_expert", "prior_projections", "motor_queries"} & {l.report for l in by_label}
 
 
+# Reporting groups whose parameters exist but are on no path to v_t: without Motor Queries nothing reads
+# the PE, so it is not run at all.
+INERT = {"priorvla_no_mq": {"prior_expert", "prior_projections"}, "priorvla_no_queries": {"prior_expert", "prior_projections"}}
+
+
+@pytest.fixture(scope="module")
+def tiny_superset():
+    """Non-degenerate parameters of the full tiny PriorVLA: every other variant's tree but LoRA's is a
+    subset of it (one init instead of eleven)."""
+    from priorvla_jax.models import init_utils
+
+    model = param_labels.build_model(variants.get_variant("priorvla", configs.get_model_config("pi05_tiny")))
+    return checkpoint.flatten(init_utils.nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1))
+
+
 @pytest.mark.parametrize("name", sorted(variants.VARIANTS))
-def test_tiny_variant_runs(name, make_observation):
+def test_tiny_variant_behaviour(name, make_observation, tiny_superset):
+    """On non-degenerate parameters (depth 2): the loss has a non-zero gradient in exactly the groups the
+    variant routes to v_t (inert ones, e.g. the PE without Motor Queries, get exactly zero: it is not run),
+    exactly the expected groups train (e.g. Frozen ViT: SigLIP is on the path but frozen), and sampling is
+    finite."""
+    from priorvla_jax.models import init_utils
+    from priorvla_jax.training import state as state_lib
+
     base = configs.get_model_config("pi05_tiny")
+    assert base.vlm.depth >= 2
     spec = variants.get_variant(name, base)
     model = param_labels.build_model(spec)
-    params = jax.jit(model.init)(jax.random.key(0))
-    obs = make_observation(base, batch=1, seed=1)
-    actions = jax.random.uniform(jax.random.key(1), (1, base.action_horizon, base.action_dim), minval=-1, maxval=1)
-    loss = jax.jit(model.compute_loss)(params, jax.random.key(2), obs, actions)
-    assert loss.shape == (1, base.action_horizon) and np.isfinite(np.asarray(loss)).all()
-    sample = jax.jit(model.sample_actions, static_argnames="num_steps")(params, jax.random.key(3), obs, num_steps=2)
-    assert sample.shape == (1, base.action_horizon, base.action_dim) and np.isfinite(np.asarray(sample)).all()
-    labels = param_labels.param_labels(spec, params)
-    assert jax.tree.structure(labels, is_leaf=lambda x: isinstance(x, param_labels.Label)) == jax.tree.structure(params)
-    trainable = {label.report for label in param_labels.count_by(spec, params) if label.optimizer != "frozen"}
-    assert trainable == EXPECTED_TRAINABLE[name]
+    shapes = checkpoint.flatten(model.param_shapes())
+    if all(p in tiny_superset for p in shapes):
+        params = checkpoint.unflatten({p: tiny_superset[p] for p in shapes})
+    else:  # LoRA factors
+        params = init_utils.nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
+    assert {p: tuple(np.shape(x)) for p, x in checkpoint.flatten(params).items()} == {
+        p: tuple(x.shape) for p, x in shapes.items()}
+    obs = make_observation(base, batch=2, seed=1)
+    actions = jax.random.uniform(jax.random.key(2), (2, base.action_horizon, base.action_dim), minval=-1, maxval=1)
+    labels = {p: param_labels.label_path(spec, p) for p in shapes}
+
+    loss = lambda p: jnp.mean(model.compute_loss(p, jax.random.key(3), obs, actions))  # noqa: E731
+    value, grads = jax.jit(jax.value_and_grad(loss))(params)
+    assert np.isfinite(float(value))
+    on_path = {labels[p].report for p, g in checkpoint.flatten(grads).items() if np.any(np.asarray(g) != 0)}
+    assert on_path == {label.report for label in labels.values()} - INERT.get(name, set())
+    trainable, _, _ = state_lib.split(spec, params)
+    assert {labels[p].report for p in trainable} == EXPECTED_TRAINABLE[name]
+    sample = jax.jit(model.sample_actions, static_argnames="num_steps")(params, jax.random.key(4), obs, num_steps=1)
+    assert sample.shape == (2, base.action_horizon, base.action_dim) and np.isfinite(np.asarray(sample)).all()
 
 
 def test_unknown_variant_names_the_closest():

@@ -204,9 +204,8 @@ def test_dry_run_full_size_priorvla(capsys):
 
     train_entry.main(["train.py", "priorvla_robotwin_standard", "--dry-run"])
     out = capsys.readouterr().out
-    line = next(l for l in out.splitlines() if l.startswith("params trainable: "))
-    trainable = int(line.split(": ")[1])
-    assert abs(trainable - 845.0e6) <= 0.01 * 845.0e6
+    # Exact: SigLIP 414,803,696 + AE 427,932,672 + its projections 2,165,792 + queries 98,304 (DESIGN.md §3).
+    assert "params trainable: 845000464" in out.splitlines()
     assert "params total: 3783630640" in out
     assert "scene_queries            scene_queries        2   float32" in out
     assert "vlm                      frozen               -  bfloat16" in out
