@@ -34,11 +34,15 @@ from priorvla_jax.training import sources
 from priorvla_jax.training import trainer
 
 
-def _configs(base_config: str, batch: int) -> dict[str, config_lib.TrainConfig]:
+def _configs(base_config: str, batch: int, remat: str | None = None) -> dict[str, config_lib.TrainConfig]:
     out = {}
     for variant in ("pi05_full", "priorvla"):
         cfg = config_lib.get_config(f"{variant}_{base_config}")
-        out[variant] = dataclasses.replace(cfg, loader=dataclasses.replace(cfg.loader, global_batch_size=batch))
+        cfg = dataclasses.replace(cfg, loader=dataclasses.replace(cfg.loader, global_batch_size=batch))
+        if remat is not None:
+            base = dataclasses.replace(cfg.base, remat=remat)
+            cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, base=base))
+        out[variant] = cfg
     return out
 
 
@@ -83,14 +87,34 @@ def compiled_memory(cfg: config_lib.TrainConfig, batch: int) -> dict[str, float]
     spec["action_is_pad"] = jax.ShapeDtypeStruct((batch, cfg.base.action_horizon), bool)
     compiled = jax.jit(trainer.make_train_step(cfg, model, tx), donate_argnums=0).lower(state, spec).compile()
     m = compiled.memory_analysis()
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) else cost  # older jax: one dict per program
     gib = 2.0**30
     return {
+        "tflops": float(cost.get("flops", float("nan"))) / 1e12,
         "arguments_gib": m.argument_size_in_bytes / gib,
         "outputs_gib": m.output_size_in_bytes / gib,
         "temp_gib": m.temp_size_in_bytes / gib,
         "aliased_gib": m.alias_size_in_bytes / gib,
         "peak_estimate_gib": (m.argument_size_in_bytes + m.output_size_in_bytes - m.alias_size_in_bytes + m.temp_size_in_bytes) / gib,
     }
+
+
+def remat_table(base_config: str, batch: int, policies: tuple[str, ...]) -> dict:
+    """{policy: {model: compiled memory + FLOPs}} for both models under each remat policy, printed as a table
+    with PriorVLA / full fine-tuning ratios."""
+    table = {}
+    print(f"{'remat':<17} {'model':<10} {'args GiB':>9} {'temp GiB':>9} {'peak GiB':>9} {'TFLOPs':>8}")
+    for policy in policies:
+        table[policy] = {name: compiled_memory(cfg, batch) for name, cfg in _configs(base_config, batch, policy).items()}
+        for name, m in table[policy].items():
+            print(f"{policy:<17} {name:<10} {m['arguments_gib']:9.2f} {m['temp_gib']:9.2f} "
+                  f"{m['peak_estimate_gib']:9.2f} {m['tflops']:8.2f}", flush=True)
+        p, f = table[policy]["priorvla"], table[policy]["pi05_full"]
+        print(f"{policy:<17} {'ratio':<10} {p['arguments_gib'] / f['arguments_gib']:9.2f} "
+              f"{p['temp_gib'] / f['temp_gib']:9.2f} {p['peak_estimate_gib'] / f['peak_estimate_gib']:9.2f} "
+              f"{p['tflops'] / f['tflops']:8.2f}", flush=True)
+    return table
 
 
 def _loop_config(name: str, batch: int, steps: int, warmup: int, pipelined: bool, root: str, assets: str,
@@ -148,6 +172,7 @@ def main(
     loop_workers: int | None = None,
     loop_worker_type: str | None = None,
     loop_configs: tuple[str, ...] = tuple(LOOP_CONFIGS),
+    remat: tuple[str, ...] = (),
 ) -> None:
     """Args:
     base_config: the config-name suffix shared by `pi05_full_<x>` and `priorvla_<x>` (tiny, robotwin_standard).
@@ -163,6 +188,8 @@ def main(
     loop_workers: loader workers (default: the configs').
     loop_worker_type: "thread" or "process" (default: the configs').
     loop_configs: which of pi05_sim_base (batch 32) and priorvla_sim (batch 16) to run.
+    remat: with memory_only, compile both models under each of these remat policies ("none",
+      "nothing_saveable", "dots_saveable"; every tower) instead of the configs' own, and print the table.
     """
     if loop:
         import os
@@ -179,6 +206,12 @@ def main(
         if json_out:
             with open(json_out, "w") as f:
                 json.dump(result, f, indent=2)
+        return
+    if remat:
+        table = remat_table(base_config, batch, remat)
+        if json_out:
+            with open(json_out, "w") as f:
+                json.dump({"base_config": base_config, "batch": batch, "remat": table}, f, indent=2)
         return
     cfgs = _configs(base_config, batch)
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), configs *_{base_config}, batch {batch}")

@@ -136,7 +136,12 @@ def main(
         "ema_decay": config.ema_decay,
         "final_loss": metrics[-1].get("loss") if metrics else None,
         "params": "EMA weights, float32",
+        "augmentation": {"augment": config.loader.augment, "geometric": config.loader.augment_geometric},
     }
+    # A run continued from another (scripts/upsample_run.py, or a recipe change mid-run) records its earlier
+    # phases in history.json: the export carries them, so the base's made.json tells the whole story.
+    if (exp / "history.json").is_file():
+        made["history"] = json.loads((exp / "history.json").read_text())
     print(f"[4/4] exporting step {last} -> {out_dir}")
     export(exp / str(last), out_dir, made)
     print(f"done in {time.perf_counter() - t0:.0f} s: {out_dir} ({dir_bytes(out_dir) / 2**20:.1f} MB)")

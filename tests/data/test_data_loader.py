@@ -150,6 +150,29 @@ def test_augmentation_geometry_only_on_non_wrist_cameras():
     assert np.ptp(base[0]) > 0.1    # rotation brings black corners in
 
 
+def test_augmentation_without_geometry_moves_no_pixel():
+    import jax.numpy as jnp
+
+    from priorvla_jax.data.augment import augment_images, augmentation_key
+
+    # A single bright pixel on a dark image: colour jitter may change its value but never its place.
+    img = np.full((2, 32, 32, 3), -0.8, np.float32)
+    img[:, 9, 21] = 0.9
+    images = {"base_0_rgb": jnp.asarray(img), "left_wrist_0_rgb": jnp.asarray(img)}
+    key = augmentation_key(5, 3)
+    out = augment_images(key, images, jnp.arange(2), geometric=False)
+    for cam in images:
+        for b in range(2):
+            lum = np.asarray(out[cam][b]).sum(-1)
+            assert np.unravel_index(lum.argmax(), lum.shape) == (9, 21), cam
+            assert np.ptp(np.delete(lum.ravel(), 9 * 32 + 21)) < 1e-5, cam  # the rest stays flat
+    # Same keys as the full augmentation: the wrist camera (never geometric) is identical either way.
+    full = augment_images(key, images, jnp.arange(2))
+    np.testing.assert_array_equal(np.asarray(full["left_wrist_0_rgb"]), np.asarray(out["left_wrist_0_rgb"]))
+    lum = np.asarray(full["base_0_rgb"][0]).sum(-1)
+    assert np.ptp(np.delete(lum.ravel(), 9 * 32 + 21)) > 0.1  # with geometry: black corners come in
+
+
 def test_episode_selection_task_filter_and_seeded_subset(tiny_dataset, tmp_path):
     tasks = {i: [t] for i, (_, t) in enumerate(tiny_dataset.episodes)}
     sel = select_episodes(tasks, DatasetSpec(tasks=("pick up the cube",)))

@@ -41,6 +41,7 @@ def test_made_json_is_the_recipe_of_the_registered_config():
     assert made["data"]["image_size"] == list(config_lib.SIM_DEMO_SIZE)
     assert made["data"]["episode_steps"] == 400 and made["batch_size"] == config.loader.global_batch_size
     assert made["optimizer"] == json.loads(json.dumps(dataclasses.asdict(config.optimizer)))
+    assert made["augmentation"] == {"augment": config.loader.augment, "geometric": config.loader.augment_geometric}
 
 
 def test_params_restore_with_the_configs_shapes_and_norm_stats_fit_aloha():

@@ -8,6 +8,8 @@ Images are [B, H, W, 3] float32 in [-1, 1], in and out.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -65,14 +67,16 @@ def _augment_one(key: jax.Array, image: jax.Array, geometric: bool) -> jax.Array
     return _color_jitter(k_col, x01) * 2.0 - 1.0
 
 
-@jax.jit
-def augment_images(key: jax.Array, images: dict[str, jax.Array], example_ids: jax.Array) -> dict[str, jax.Array]:
+@functools.partial(jax.jit, static_argnames="geometric")
+def augment_images(key: jax.Array, images: dict[str, jax.Array], example_ids: jax.Array,
+                   geometric: bool = True) -> dict[str, jax.Array]:
     """images: {cam: [B, H, W, 3]}; example_ids [B]: global example numbers (so a host's slice gets the
-    same augmentation as it would in a single-host run)."""
+    same augmentation as it would in a single-host run). geometric=False skips the crop and rotation (colour
+    jitter only, with the same keys)."""
     out = {}
     for i, (cam, batch) in enumerate(sorted(images.items())):
         cam_key = jax.random.fold_in(key, i)
         keys = jax.vmap(lambda n: jax.random.fold_in(cam_key, n))(example_ids)
-        fn = lambda k, im: _augment_one(k, im, cam not in WRIST_CAMERAS)  # noqa: E731
+        fn = lambda k, im: _augment_one(k, im, geometric and cam not in WRIST_CAMERAS)  # noqa: E731
         out[cam] = jax.vmap(fn)(keys, batch)
     return out

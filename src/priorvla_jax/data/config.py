@@ -176,6 +176,9 @@ class LoaderConfig:
       prefetch: batches kept in flight.
       host_index / host_count: this host's slice [host_index * B/host_count, (host_index + 1) * B/host_count).
       augment: apply the training-only image augmentation (JAX) to each batch.
+      augment_geometric: with `augment`, also crop (95%) and rotate (+-5 deg) the non-wrist cameras; off, only
+        the colour jitter runs. Off for fixed simulated cameras where the object spans a few pixels: the crop
+        shifts it by up to 5% of the image, which is a large part of its placement range.
     """
 
     global_batch_size: int = 32
@@ -186,3 +189,4 @@ class LoaderConfig:
     host_index: int = 0
     host_count: int = 1
     augment: bool = False
+    augment_geometric: bool = True

@@ -131,7 +131,7 @@ class DataLoader:
 
             c = self.config
             ids = sample_positions(step, global_batch_size=c.global_batch_size, host_index=c.host_index, host_count=c.host_count)
-            aug = augment_images(augmentation_key(c.seed, step), batch["images"], ids)
+            aug = augment_images(augmentation_key(c.seed, step), batch["images"], ids, geometric=c.augment_geometric)
             batch["images"] = {k: np.asarray(v) for k, v in aug.items()}
         return batch
 

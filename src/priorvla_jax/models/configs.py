@@ -34,17 +34,18 @@ MODEL_CONFIGS: dict[str, Pi05Config] = {
         remat="none",
     ),
     # The simulated-ALOHA base (pretrained on the CPU, shipped in pretrained/pi05_sim_base): 4-layer experts,
-    # 56x56 images, H = 50 (pi0.5's), the small tokenizer; 84 prompt tokens hold pi0.5's discrete-state
-    # prompt "Task: ..., State: <14 bins>;\nAction: " of either task for any state (at most 80 tokens).
+    # 112x112 images in 28-pixel patches (16 tokens per camera: the cost of 56x56 / 14, but the cube spans
+    # ~4 pixels instead of ~2), H = 50 (pi0.5's), the small tokenizer; 84 prompt tokens hold pi0.5's
+    # discrete-state prompt "Task: ..., State: <14 bins>;\nAction: " of either task for any state (<= 80).
     "pi05_sim": Pi05Config(
         paligemma_variant="sim",
         action_expert_variant="sim_expert",
-        siglip_variant="sim/14",
+        siglip_variant="sim/28",
         vocab_size=512,
         dtype="float32",
         action_horizon=50,
         max_token_len=84,
-        image_resolution=(56, 56),
+        image_resolution=(112, 112),
         remat="none",
     ),
 }

@@ -132,3 +132,22 @@ class _Encoder(nn.Module):
             unroll=c.depth if self.unroll_layers else 1,
         )(mlp_dim=c.mlp_dim, num_heads=c.num_heads, dtype_mm=self.dtype_mm, name="encoderblock")(x, None)
         return nn.LayerNorm(epsilon=1e-6, name="encoder_norm", dtype=self.dtype_mm)(x)
+
+
+def upsample_patch_embedding(kernel, factor: int, *, power: int = 1):
+    """Patch-embedding kernel [p, p, 3, W] -> [factor p, factor p, 3, W] for images `factor` times larger on
+    the same patch grid (so the position embedding is unchanged).
+
+    Each old weight is spread over its factor x factor block and divided by factor**2: the new embedding of
+    an image equals the old embedding of that image box-downsampled by `factor` (exactly for box
+    downsampling, approximately for a bilinear resize), so training can continue at the higher resolution
+    from where it stood. power=2 maps a quantity that scales with the square of the weights (Adam's second
+    moment: divided by factor**4).
+    """
+    k = np.asarray(kernel)
+    if k.ndim != 4 or k.shape[0] != k.shape[1] or k.shape[2] != 3:
+        raise ValueError(f"patch-embedding kernel must be [p, p, 3, W], got shape {k.shape}")
+    if not isinstance(factor, int) or factor < 1:
+        raise ValueError(f"factor must be a positive integer, got {factor!r}")
+    block = np.ones((factor, factor, 1, 1), k.dtype)
+    return np.kron(k, block) / np.asarray(factor, k.dtype) ** (2 * power)

@@ -351,13 +351,17 @@ SIM_BASE = _base("pi05_sim")
 SIM_BASE_DIR = "pretrained/pi05_sim_base"
 SIM_PRETRAIN_DATA = "data/aloha_sim_hard_train"
 SIM_ADAPT_DATA = "data/aloha_sim_easy_adapt"
-# Demos and evaluation render the cameras at this size; the policy transform resizes to the model's 56x56
-# the same way in training and serving (so the model's resolution can change without re-simulating).
+# Demos and evaluation render the cameras at this size (the model's own); the policy transform would resize
+# them the same way in training and serving, so the model's resolution can change without re-simulating.
 SIM_DEMO_SIZE = (112, 112)
 SIM_DEMO_NOISE = 0.01  # rad, arm-joint noise on the executed commands of the pretraining demos
 # Actions executed per query (of H = 50) in the sim evaluation, chosen on train-pool validation seeds
 # (docs/sim.md), never on the evaluation seeds.
 SIM_EXECUTE_STEPS = 25
+# The sim cameras are fixed and the cube spans a few pixels of the top view: pi0.5's random crop shifts it by
+# up to 5% of the image (a third of its placement range), which helped teach the base to steer by the joint
+# state instead of the image (docs/sim.md, t=0 test). Colour jitter stays on for the Hard appearances.
+_SIM_LOADER = dict(augment=True, augment_geometric=False, num_workers=1)
 _SIM_DATA = DataConfig(
     dataset=DatasetSpec(root=SIM_PRETRAIN_DATA),
     assets_dir="assets/pi05_sim_base",  # the pretraining set's own stats; they ship with the base
@@ -374,7 +378,7 @@ register(
         name="pi05_sim_base",
         model=_spec("pi05_full", SIM_BASE),
         data=_SIM_DATA,
-        loader=LoaderConfig(global_batch_size=32, augment=True, num_workers=1),
+        loader=LoaderConfig(global_batch_size=32, **_SIM_LOADER),
         optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=500, decay_steps=20_000, weight_decay=1e-4),
         num_train_steps=20_000,
         ema_decay=0.999,
@@ -391,7 +395,7 @@ for _variant in variants.VARIANTS:
             name=f"{_variant}_sim",
             model=_capped_queries(_spec(_variant, SIM_BASE), 8),
             data=dataclasses.replace(_SIM_DATA, dataset=DatasetSpec(root=SIM_ADAPT_DATA), base_checkpoint_dir=SIM_BASE_DIR),
-            loader=LoaderConfig(global_batch_size=16, augment=True, num_workers=1),
+            loader=LoaderConfig(global_batch_size=16, **_SIM_LOADER),
             optimizer=OptimizerConfig(peak_lr=2e-4, decay_lr=2e-5, warmup_steps=50, decay_steps=600, weight_decay=1e-4),
             weights=WeightsConfig("openpi", f"{SIM_BASE_DIR}/params"),
             num_train_steps=600,
