@@ -4,9 +4,11 @@
    evaluation seeds, 10000+), 400-step episodes rendered at 112x112, noise-injected (config.SIM_DEMO_NOISE),
    to data/aloha_sim_hard_train (if missing; resumable; both cores simulate);
 2. their norm stats (if missing);
-3. the `pi05_sim_base` config (pi0.5 at 1.55M parameters, from random init) with the progress bar; rerunning
-   resumes from the last checkpoint;
-4. export of the last checkpoint to pretrained/pi05_sim_base/: params/ (float32 Orbax, openpi's layout),
+3. on a fresh start, the vision stage (training/vision_stage.py): SigLIP learns the objects' table positions
+   from labelled Hard train-pool renders (scene seeds 200000+; cached in the run folder);
+4. the `pi05_sim_base` config (pi0.5 at 1.55M parameters, random init but for that SigLIP) with the progress
+   bar; rerunning resumes from the last checkpoint;
+5. export of the last checkpoint to pretrained/pi05_sim_base/: params/ (float32 Orbax, openpi's layout),
    assets/trossen/norm_stats.json and made.json (the recipe, the demo seeds and the final loss).
 
     python scripts/pretrain_sim_base.py [--episodes-per-task 100] [--steps 20000]
@@ -23,9 +25,58 @@ import pathlib
 import shutil
 import time
 
+from priorvla_jax.training.vision_stage import VisionStageConfig
+
 CONFIG = "pi05_sim_base"
 EXP_NAME = "pretrain"
 MAX_EXPORT_BYTES = 25 * 2**20
+
+
+def vision_dir(exp: pathlib.Path) -> pathlib.Path:
+    """The vision stage's cache, beside the run folder (the trainer replaces a run folder with no step in it)."""
+    return exp.parent / f"{exp.name}.vision_stage"
+
+
+def initial_params(config, exp: pathlib.Path, vision: "VisionStageConfig", workers: int) -> dict:
+    """Random init (key = the config's seed) with SigLIP from the vision stage, which runs once per run
+    folder: its SigLIP and report are cached in <exp>.vision_stage/ (reruns reuse them; delete it to redo
+    the stage)."""
+    import jax
+
+    from priorvla_jax.models import checkpoint as params_io
+    from priorvla_jax.sim import object_views, scenes
+    from priorvla_jax.training import vision_stage
+
+    cache = vision_dir(exp)
+    if not (cache / "stage.json").is_file():
+        base = config.base
+        seeds = range(vision_stage.SCENE_SEED0, vision_stage.SCENE_SEED0 + vision.scenes_per_task)
+        size = base.image_resolution[0]
+        t0 = time.perf_counter()
+        views = object_views.render_views_parallel(scenes.BASE_TASKS, "hard", "train", seeds, vision.views_per_scene,
+                                                   size, workers=workers)
+        render_s = time.perf_counter() - t0
+        train_rows, val_rows = vision_stage.split_scenes(vision.scenes_per_task, len(scenes.BASE_TASKS),
+                                                         vision.views_per_scene, vision.val_fraction)
+        img, report = vision_stage.train_localizer(base.siglip_variant, base.vlm.width, views["images/cam_high"],
+                                                   views["xy"], views["mask"], train_rows, val_rows, vision)
+        cache.mkdir(parents=True, exist_ok=True)
+        params_io.save_params(cache / "siglip", jax.device_get(img))
+        report = {"config": dataclasses.asdict(vision), "tasks": list(scenes.BASE_TASKS), "camera": "cam_high",
+                  "scene_seeds": [seeds[0], seeds[-1]], "renders": int(len(views["xy"])),
+                  "render_seconds": round(render_s, 1), **report}
+        (cache / "stage.json").write_text(json.dumps(report, indent=1) + "\n")
+        rmse = report["val_rmse_m"]
+        print(f"  vision stage: held-out localisation RMSE (cm) {[round(100 * r, 2) for r in rmse] if rmse else None}")
+    img = params_io.restore_params(cache / "siglip")
+    params = jax.jit(config.build_model().init)(jax.random.key(config.seed))
+    params = jax.tree_util.tree_map(lambda x: x, params)
+    want = jax.tree_util.tree_structure(params["PaliGemma"]["img"])
+    if jax.tree_util.tree_structure(img) != want:
+        raise ValueError(f"{cache / 'siglip'} does not match {config.name}'s SigLIP; delete {cache} to rerun the stage")
+    params["PaliGemma"]["img"] = jax.tree_util.tree_map(lambda x, ref: jax.numpy.asarray(x, ref.dtype), img,
+                                                        params["PaliGemma"]["img"])
+    return params
 
 
 def dir_bytes(path: pathlib.Path) -> int:
@@ -69,6 +120,8 @@ def main(
     exp_name: str = EXP_NAME,
     checkpoint_dir: str = "checkpoints",
     assets_dir: str | None = None,
+    vision: "VisionStageConfig | None" = None,
+    vision_workers: int = 2,
 ) -> pathlib.Path:
     """Args:
     episodes_per_task: successful Hard train-pool demos per task.
@@ -80,6 +133,8 @@ def main(
     exp_name: experiment name under checkpoints/pi05_sim_base/.
     checkpoint_dir: root of the training checkpoints.
     assets_dir: where the demos' norm stats go (default: the config's, assets/pi05_sim_base).
+    vision: the vision stage's settings (default: VisionStageConfig()).
+    vision_workers: simulator processes for the vision stage's renders.
     """
     from priorvla_jax.data.compute_norm_stats import compute_norm_stats
     from priorvla_jax.data.lerobot_source import DatasetSpec
@@ -101,17 +156,22 @@ def main(
     h, w = config_lib.SIM_DEMO_SIZE
     exp = experiment_dir(config.checkpoint_dir, config.name, exp_name)
     if not export_only:
-        print(f"[1/4] Hard train-pool demos, {episodes_per_task} per task -> {root}")
+        print(f"[1/5] Hard train-pool demos, {episodes_per_task} per task -> {root}")
         demos.generate(root, tasks=scenes.BASE_TASKS, mode="hard", pool="train", num_episodes=episodes_per_task,
                        start_seed=0, height=h, width=w, noise=config_lib.SIM_DEMO_NOISE, workers=demo_workers)
         stats = config.data.norm_stats_file()
         if not stats.is_file():
-            print(f"[2/4] norm stats -> {stats}")
+            print(f"[2/5] norm stats -> {stats}")
             compute_norm_stats(config.data)
         else:
-            print(f"[2/4] norm stats found at {stats}")
-        print(f"[3/4] training {config.name} for {config.num_train_steps} steps -> {exp}")
-        train(config, resume=bool(saved_steps(exp)))
+            print(f"[2/5] norm stats found at {stats}")
+        resume = bool(saved_steps(exp))
+        params = None
+        if not resume:
+            print(f"[3/5] vision stage -> {vision_dir(exp)}")
+            params = initial_params(config, exp, vision or VisionStageConfig(), vision_workers)
+        print(f"[4/5] training {config.name} for {config.num_train_steps} steps -> {exp}")
+        train(config, resume=resume, params=params)
     if not saved_steps(exp):
         raise FileNotFoundError(f"no checkpoint in {exp} to export: run without --export-only first")
     last = saved_steps(exp)[-1]
@@ -140,9 +200,11 @@ def main(
     }
     # A run continued from another (scripts/upsample_run.py, or a recipe change mid-run) records its earlier
     # phases in history.json: the export carries them, so the base's made.json tells the whole story.
+    if (vision_dir(exp) / "stage.json").is_file():
+        made["vision_stage"] = json.loads((vision_dir(exp) / "stage.json").read_text())
     if (exp / "history.json").is_file():
         made["history"] = json.loads((exp / "history.json").read_text())
-    print(f"[4/4] exporting step {last} -> {out_dir}")
+    print(f"[5/5] exporting step {last} -> {out_dir}")
     export(exp / str(last), out_dir, made)
     print(f"done in {time.perf_counter() - t0:.0f} s: {out_dir} ({dir_bytes(out_dir) / 2**20:.1f} MB)")
     return out_dir

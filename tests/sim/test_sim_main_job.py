@@ -23,10 +23,18 @@ def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
     from priorvla_jax.serving.policy import Policy
     from priorvla_jax.training import config as config_lib
 
+    from priorvla_jax.training.vision_stage import VisionStageConfig
+
+    vision = VisionStageConfig(scenes_per_task=2, views_per_scene=2, steps=2, batch_size=4)
     out = _script("pretrain_sim_base").main(
         episodes_per_task=1, steps=2, dataset_root=str(tmp_path / "demos"), out=str(tmp_path / "base"),
-        checkpoint_dir=str(tmp_path / "ckpt"), assets_dir=str(tmp_path / "assets"), demo_workers=1)
+        checkpoint_dir=str(tmp_path / "ckpt"), assets_dir=str(tmp_path / "assets"), demo_workers=1,
+        vision=vision, vision_workers=1)
     made = json.loads((out / "made.json").read_text())
+    # The vision stage ran on its own scenes (never a demo, validation or evaluation seed) and is recorded.
+    stage = made["vision_stage"]
+    assert stage["renders"] == 2 * 2 * 2 and stage["scene_seeds"][0] >= 200_000 and stage["config"]["steps"] == 2
+    assert len(stage["val_rmse_m"]) == 4
     assert made["steps"] == 2 and made["data"]["episodes"] == 2 and made["data"]["mode"] == "hard"
     assert made["data"]["seeds_tried"] == {"transfer_cube": [0, 0], "insertion": [0, 0]}
     assert made["data"]["episode_steps"] == 400 and made["data"]["noise"] == config_lib.SIM_DEMO_NOISE
@@ -37,6 +45,11 @@ def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
     exported = checkpoint.flatten(checkpoint.restore_params(out / "params"))
     saved = checkpoint.flatten(checkpoint.restore_params(tmp_path / "ckpt" / "pi05_sim_base" / "pretrain" / "2" / "params"))
     assert exported.keys() == saved.keys() and all(np.array_equal(exported[k], saved[k]) for k in saved)
+    # Training started from the stage's SigLIP (2 steps at a warm-up learning rate, EMA 0.999: still ~it).
+    stage_img = checkpoint.flatten(checkpoint.restore_params(tmp_path / "ckpt" / "pi05_sim_base" / "pretrain.vision_stage" / "siglip"))
+    kernel = "PaliGemma/img/head/kernel"
+    np.testing.assert_allclose(exported[kernel], stage_img["head/kernel"], atol=1e-4)
+    assert np.abs(stage_img["head/kernel"]).max() > 1e-2  # not openpi's zero-initialised head
     # It serves as is, and PriorVLA's weight loader takes it (PE = its action expert).
     policy = Policy.from_checkpoint("pi05_sim_base", out, param_dtype="float32", warmup=False)
     obs = {"state": np.zeros(14, np.float32), "images": {c: np.zeros((3, 56, 56), np.uint8) for c in

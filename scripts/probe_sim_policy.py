@@ -1,0 +1,110 @@
+"""Open-loop probes of a served sim policy on scripted-expert episodes: does it imitate, and does it look?
+
+    python serve_policy.py --config pi05_sim_base --checkpoint pretrained/pi05_sim_base --param-dtype float32 --port 8011
+    python scripts/probe_sim_policy.py --port 8011 --task transfer_cube --mode hard
+
+Three numbers per (task, mode), on the expert's episodes of `seeds` (train-pool appearances in Hard):
+- chunk error: mean |predicted chunk - the expert's next H actions| over queries every 25 steps, beside the
+  error of holding the current joints (an imitating policy is far below it).
+- t = 0 vision: every episode starts from the same joints, so at t = 0 only the images tell the seeds
+  apart. Correlation between the predicted and the expert's per-seed deviations from the across-seed mean
+  (steps 40-50 of the chunk). Near 0: the policy does not localise the object; near 1: it does.
+- image swap at t = 25: images of seed i with the state of seed j; mean error to either seed's chunk. A
+  policy that steers by the joint state follows j.
+
+Only the expert's own observations are used (no closed loop), so the probes cost a few seconds a seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+
+from priorvla_jax.serving.client import WebsocketClient
+from priorvla_jax.sim import env as env_lib
+from priorvla_jax.sim import experts
+from priorvla_jax.sim import scenes
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeConfig:
+    """Attributes:
+    host: the policy server's host.
+    port: the policy server's port.
+    task: the task whose expert episodes are probed.
+    mode: "easy" or "hard" (train-pool appearances: the probes are for choosing, not for reporting).
+    seeds: expert episodes (validation seeds, disjoint from the demos' and from the evaluation seeds).
+    size: the image size sent (the demos' and the evaluation's).
+    samples: chunks averaged per query (flow sampling is stochastic).
+    json_out: also write the numbers here.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8000
+    task: str = "transfer_cube"
+    mode: str = "hard"
+    seeds: tuple[int, ...] = tuple(range(5000, 5010))
+    size: int = 112
+    samples: int = 3
+    json_out: str | None = None
+
+
+def _request(ep: experts.Episode, t: int, state_from: experts.Episode | None = None) -> dict:
+    state = (state_from or ep).states[t]
+    return {"state": state, "images": {c: v[t] for c, v in ep.images.items()}, "prompt": ep.prompt}
+
+
+def _chunk(client: WebsocketClient, request: dict, n: int, samples: int) -> np.ndarray:
+    return np.mean([np.asarray(client.infer(request)["actions"])[:n] for _ in range(samples)], axis=0)
+
+
+def probe(config: ProbeConfig) -> dict:
+    scene = scenes.SceneConfig(mode=config.mode, pool="train") if config.mode == "hard" else scenes.SceneConfig()
+    env = env_lib.AlohaSimEnv(env_lib.SimConfig(task=config.task, height=config.size, width=config.size, scene=scene))
+    episodes = [experts.run_expert(env, s) for s in config.seeds]
+    env.close()
+    out = {"task": config.task, "mode": config.mode, "seeds": list(config.seeds)}
+    with WebsocketClient(config.host, config.port) as client:
+        horizon = int(client.get_server_metadata()["action_horizon"])
+        err, hold = [], []
+        for ep in episodes:
+            for t in range(0, len(ep.actions) - horizon // 2, 25):
+                target = ep.actions[t:t + horizon]
+                err.append(np.abs(_chunk(client, _request(ep, t), len(target), config.samples) - target).mean())
+                hold.append(np.abs(ep.states[t] - target).mean())
+        out["chunk_error"], out["hold_error"] = float(np.mean(err)), float(np.mean(hold))
+
+        pred = np.stack([_chunk(client, _request(ep, 0), horizon, config.samples) for ep in episodes])[:, 40:50]
+        expert = np.stack([ep.actions[:horizon] for ep in episodes])[:, 40:50]
+        dp, de = (pred - pred.mean(0)).ravel(), (expert - expert.mean(0)).ravel()
+        out["t0_correlation"] = float(dp @ de / np.sqrt((dp @ dp) * (de @ de)))
+
+        to_image, to_state = [], []
+        for i, a in enumerate(episodes):
+            for j, b in enumerate(episodes[: min(len(episodes), 4)]):
+                if i != j:
+                    p = _chunk(client, _request(a, 25, state_from=b), horizon, config.samples)
+                    to_image.append(np.abs(p - a.actions[25:25 + horizon]).mean())
+                    to_state.append(np.abs(p - b.actions[25:25 + horizon]).mean())
+        out["swap_error_to_image_seed"], out["swap_error_to_state_seed"] = float(np.mean(to_image)), float(np.mean(to_state))
+    return out
+
+
+def main(config: ProbeConfig) -> None:
+    r = probe(config)
+    print(f"{r['task']} {r['mode']} ({len(r['seeds'])} seeds):")
+    print(f"  chunk error {r['chunk_error']:.4f} rad (holding still: {r['hold_error']:.4f})")
+    print(f"  t = 0 vision: correlation of per-seed deviations {r['t0_correlation']:+.2f} (0: blind, 1: localises)")
+    print(f"  image swap at t = 25: error to the image's seed {r['swap_error_to_image_seed']:.4f}, "
+          f"to the state's seed {r['swap_error_to_state_seed']:.4f}")
+    if config.json_out:
+        with open(config.json_out, "w") as f:
+            json.dump(r, f, indent=1)
+
+
+if __name__ == "__main__":
+    import tyro
+
+    main(tyro.cli(ProbeConfig))

@@ -1,0 +1,139 @@
+"""The sim base's vision stage: SigLIP learns to read the task objects' table positions off the top camera
+before pi0.5's training starts from it.
+
+Why: pi0.5's SigLIP comes pretrained on web-scale data; the sim base trains from random init on 200 demos,
+so the action loss is its only teacher of where the cube is. That signal is weak (the first chunks of
+different episodes differ by a few hundredths of a radian, and after a few steps the joint state already
+tells where the arm is heading), and a base trained that way steers by the state and never localises the
+cube (docs/sim.md: a linear probe of its image tokens predicts the cube worse than the mean). Regressing
+the objects' xy from labelled renders (`sim/object_views.py`) teaches the encoder that in minutes; pi0.5's
+training then starts with image tokens that carry the layout, and trains every parameter as before.
+
+The regressor is SigLIP (the model's own variant and width, params under `img`, pi0.5's layout) followed by
+a small head on its flattened tokens, which is dropped afterwards. SigLIP's own head (zero-initialised in
+openpi, so that fresh image tokens are equal) starts at N(0, head_init_std^2) here, or no gradient would
+reach the encoder through it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from priorvla_jax.data.augment import augment_images
+from priorvla_jax.models import siglip
+
+SCENE_SEED0 = 200_000  # first scene seed of the renders: disjoint from demo (< 1000), validation (5000+) and
+#                        evaluation (10000+) seeds, so the stage never sees an evaluated scene
+
+
+@dataclasses.dataclass(frozen=True)
+class VisionStageConfig:
+    """Attributes:
+    scenes_per_task: Hard train-pool scenes rendered per task (seeds SCENE_SEED0, SCENE_SEED0 + 1, ...).
+    views_per_scene: renders per scene, the objects moved between them (sim/object_views.py).
+    val_fraction: the last scenes of each task, held out to report the localisation error.
+    steps: optimiser steps.
+    batch_size: renders per step.
+    lr: Adam learning rate (constant).
+    head_init_std: standard deviation of SigLIP's head at the start of the stage.
+    seed: initialisation, batch order and colour-jitter seed.
+    """
+
+    scenes_per_task: int = 600
+    views_per_scene: int = 8
+    val_fraction: float = 0.1
+    steps: int = 2000
+    batch_size: int = 64
+    lr: float = 3e-4
+    head_init_std: float = 0.05
+    seed: int = 0
+
+
+class Localizer(nn.Module):
+    """images [B, H, W, 3] in [-1, 1] -> object xy [B, num_labels] (normalised)."""
+
+    siglip_variant: str
+    width: int
+    num_labels: int
+
+    @nn.compact
+    def __call__(self, images):
+        tokens = siglip.Module(siglip.get_config(self.siglip_variant), num_classes=self.width, remat="none",
+                               name="img")(images)
+        x = nn.gelu(nn.Dense(64, name="probe_hidden")(tokens.reshape(tokens.shape[0], -1)))
+        return nn.Dense(self.num_labels, name="probe_out")(x)
+
+
+def split_scenes(n_per_task: int, num_tasks: int, views: int, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """Row indices (train, val) of renders laid out task-major, scene-major, `views` rows per scene."""
+    n_val = max(1, int(round(n_per_task * val_fraction))) if n_per_task > 1 else 0
+    train, val = [], []
+    for t in range(num_tasks):
+        for s in range(n_per_task):
+            rows = range((t * n_per_task + s) * views, (t * n_per_task + s + 1) * views)
+            (val if s >= n_per_task - n_val else train).extend(rows)
+    return np.asarray(train, np.int64), np.asarray(val, np.int64)
+
+
+def train_localizer(siglip_variant: str, width: int, images: np.ndarray, xy: np.ndarray, mask: np.ndarray,
+                    train_rows: np.ndarray, val_rows: np.ndarray, config: VisionStageConfig,
+                    log=print) -> tuple[dict, dict]:
+    """images: uint8 [N, 3, H, W]; xy, mask: [N, K]. -> (SigLIP params in pi0.5's `PaliGemma/img` layout,
+    {"train_loss": final, "val_rmse_m": per label or None, "seconds": ...})."""
+    k = xy.shape[1]
+    m = mask[train_rows]
+    mean = np.where(m.any(0), (xy[train_rows] * m).sum(0) / np.maximum(m.sum(0), 1), 0.0).astype(np.float32)
+    var = ((xy[train_rows] - mean) ** 2 * m).sum(0) / np.maximum(m.sum(0), 1)
+    std = np.where(var > 0, np.sqrt(var), 1.0).astype(np.float32)
+    model = Localizer(siglip_variant, width, k)
+    h, w = images.shape[2:]
+    key = jax.random.key(config.seed)
+    k_init, k_head = jax.random.split(key)
+    params = model.init(k_init, jnp.zeros((1, h, w, 3), jnp.float32))["params"]
+    params = jax.tree_util.tree_map(lambda x: x, params)  # a mutable copy
+    head = params["img"]["head"]
+    params["img"]["head"] = dict(head, kernel=config.head_init_std * jax.random.normal(k_head, head["kernel"].shape))
+    tx = optax.adam(config.lr)
+    opt = tx.init(params)
+
+    def to_unit(batch_uint8):
+        return jnp.asarray(batch_uint8).transpose(0, 2, 3, 1).astype(jnp.float32) / 255.0 * 2.0 - 1.0
+
+    @jax.jit
+    def step(params, opt, images, target, valid, aug_key, ids):
+        images = augment_images(aug_key, {"base_0_rgb": images}, ids, geometric=False)["base_0_rgb"]
+
+        def loss_fn(p):
+            err = (model.apply({"params": p}, images) - target) ** 2
+            return jnp.sum(jnp.where(valid, err, 0.0)) / jnp.maximum(jnp.sum(valid), 1)
+
+        loss, grads = jax.value_and_grad(loss_fn)(params)
+        updates, opt = tx.update(grads, opt, params)
+        return optax.apply_updates(params, updates), opt, loss
+
+    predict = jax.jit(lambda p, x: model.apply({"params": p}, x))
+    rng = np.random.default_rng(config.seed)
+    target = (xy - mean) / std
+    t0, loss = time.perf_counter(), float("nan")
+    for i in range(1, config.steps + 1):
+        rows = train_rows[rng.integers(0, len(train_rows), config.batch_size)]
+        aug_key = jax.random.fold_in(jax.random.key(config.seed + 1), i)
+        params, opt, loss = step(params, opt, to_unit(images[rows]), target[rows], mask[rows], aug_key,
+                                 jnp.arange(config.batch_size))
+        if log and (i % 250 == 0 or i == config.steps):
+            log(f"  vision stage step {i}/{config.steps}: loss {float(loss):.4f} ({time.perf_counter() - t0:.0f} s)")
+    val_rmse = None
+    if len(val_rows):
+        pred = np.concatenate([np.asarray(predict(params, to_unit(images[val_rows[j:j + 128]])))
+                               for j in range(0, len(val_rows), 128)]) * std + mean
+        err = (pred - xy[val_rows]) ** 2 * mask[val_rows]
+        val_rmse = np.sqrt(err.sum(0) / np.maximum(mask[val_rows].sum(0), 1)).tolist()
+    return params["img"], {"train_loss": float(loss), "val_rmse_m": val_rmse,
+                           "label_std_m": std.tolist(), "seconds": round(time.perf_counter() - t0, 1)}

@@ -1,0 +1,45 @@
+"""The vision stage learns a position that is only in the pixels, and hands back SigLIP in pi0.5's layout."""
+
+import jax
+import numpy as np
+
+from priorvla_jax.models import checkpoint as params_io
+from priorvla_jax.training import config as config_lib
+from priorvla_jax.training import vision_stage
+
+
+def _squares(n, rng, size=56):
+    """Dark images with one bright 6x6 square; the label is its centre (pixels), a known function of the image."""
+    imgs = np.full((n, 3, size, size), 30, np.uint8)
+    xy = rng.integers(3, size - 3, size=(n, 2))
+    for i, (x, y) in enumerate(xy):
+        imgs[i, :, y - 3:y + 3, x - 3:x + 3] = 230
+    labels = np.zeros((n, 4), np.float32)
+    labels[:, :2] = xy
+    mask = np.zeros((n, 4), bool)
+    mask[:, :2] = True
+    return imgs, labels, mask
+
+
+def test_localizer_learns_a_pixel_position_and_returns_siglip_params():
+    rng = np.random.default_rng(0)
+    imgs, xy, mask = _squares(400, rng)
+    train_rows, val_rows = np.arange(340), np.arange(340, 400)
+    cfg = vision_stage.VisionStageConfig(steps=300, batch_size=32, lr=1e-3)
+    img, report = vision_stage.train_localizer("mu/14", 32, imgs, xy, mask, train_rows, val_rows, cfg, log=None)
+    rmse = np.asarray(report["val_rmse_m"][:2])
+    std = xy[val_rows, :2].std(0)
+    assert np.all(rmse < 0.5 * std), (rmse, std)  # far better than predicting the mean
+    assert report["val_rmse_m"][2:] == [0.0, 0.0]  # masked labels never count
+    # The SigLIP subtree has the tiny pi0.5's own structure and shapes (the probe head is not in it).
+    want = config_lib.get_config("pi05_full_tiny").build_model().param_shapes()["PaliGemma"]["img"]
+    got_flat, want_flat = params_io.flatten(jax.device_get(img)), params_io.flatten(want)
+    assert got_flat.keys() == want_flat.keys()
+    assert all(tuple(got_flat[k].shape) == tuple(want_flat[k].shape) for k in want_flat)
+
+
+def test_scene_split_holds_out_whole_scenes_per_task():
+    train, val = vision_stage.split_scenes(10, 2, 3, 0.2)
+    assert len(val) == 2 * 2 * 3 and len(train) == 2 * 8 * 3
+    assert set(train).isdisjoint(val) and sorted([*train, *val]) == list(range(60))
+    assert {r // 3 for r in val} == {8, 9, 18, 19}  # the last two scenes of each task
