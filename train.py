@@ -2,6 +2,7 @@
 
     python train.py <config> --exp-name X [--resume | --overwrite] [--dry-run] [--field.subfield value ...]
     python train.py --help             # lists the configs
+    python train.py <config> --help    # every flag: this script's and the config's
 
 A user's mistake (missing norm stats or dataset, a checkpoint that does not fit, clashing options) is one
 message and exit status 1; --debug shows its traceback.
@@ -15,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import sys
+from typing import Annotated
 
 from priorvla_jax.errors import reported_as_message
 from priorvla_jax.training import config as _config
@@ -31,25 +33,48 @@ class RunOptions:
 
 
 def _check_name(argv: list[str]) -> None:
+    """The config name (the first argument that is not a flag; all of this script's flags are switches)."""
     names = _config.names()
-    if len(argv) > 1 and not argv[1].startswith("-") and argv[1] not in names:
-        close = difflib.get_close_matches(argv[1], names, n=5, cutoff=0.4)
-        sys.exit(f"error: unknown config {argv[1]!r}; closest: {', '.join(close) or '(none)'}\n"
+    name = next((a for a in argv[1:] if not a.startswith("-")), None)
+    if name is not None and name not in names:
+        close = difflib.get_close_matches(name, names, n=5, cutoff=0.4)
+        sys.exit(f"error: unknown config {name!r}; closest: {', '.join(close) or '(none)'}\n"
                  f"run `python train.py --help` for the list of {len(names)} configs")
 
 
-def main(argv: list[str] | None = None) -> None:
+def _parse(args: list[str]) -> tuple[RunOptions, _config.TrainConfig]:
+    """One tyro CLI: the config name is the subcommand; this script's flags and the config's fields (without
+    a prefix) are all flags of it, so `train.py <config> --help` lists both."""
     import tyro
 
+    configs = tyro.extras.subcommand_type_from_defaults(
+        defaults={name: _config.get_config(name) for name in _config.names()},
+        descriptions={name: name for name in _config.names()},
+        prefix_names=False,
+    )
+
+    unprefixed = tyro.conf.arg(name="")
+    Args = dataclasses.make_dataclass(  # built here: the config choices are the registry's names
+        "Args",
+        [("config", Annotated[configs, unprefixed]),
+         ("run", Annotated[RunOptions, unprefixed], dataclasses.field(default=RunOptions()))],
+        frozen=True,
+    )
+    parsed = tyro.cli(
+        Args,
+        args=args,
+        prog="train.py",
+        description=(__doc__ or "").split("\n\n")[0],
+        # No subcommands for union types inside a config; flags before or after the config name alike.
+        config=(tyro.conf.AvoidSubcommands, tyro.conf.CascadeSubcommandArgs),
+    )
+    return parsed.run, parsed.config
+
+
+def main(argv: list[str] | None = None) -> None:
     argv = sys.argv if argv is None else argv
     _check_name(argv)
-    configs = {name: (name, _config.get_config(name)) for name in _config.names()}
-    # Split our own flags from the config's.
-    own = {f"--{f.name.replace('_', '-')}" for f in dataclasses.fields(RunOptions)} | {"--no-progress", "--no-debug"}
-    own_args = [a for a in argv[1:] if a.split("=")[0] in own]
-    config_args = [a for a in argv[1:] if a.split("=")[0] not in own]
-    options = tyro.cli(RunOptions, args=own_args)
-    config = tyro.extras.overridable_config_cli(configs, args=config_args)
+    options, config = _parse(list(argv[1:]))
     with reported_as_message(debug=options.debug, prog="train.py"):
         if options.dry_run:
             from priorvla_jax.training.trainer import dry_run_report

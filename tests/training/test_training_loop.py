@@ -228,6 +228,24 @@ def test_overrides_reach_the_config(capsys):
     assert "scene_queries            scene_queries        2   float32              96" in capsys.readouterr().out
 
 
+def test_run_flags_and_config_fields_are_one_cli(capsys):
+    """train.py's own switches are flags of the same tyro CLI as the config's fields: before or after the
+    config name, with their --no- forms, and listed with a help line in `train.py <config> --help`."""
+    import train as train_entry
+
+    options, config = train_entry._parse(["--dry-run", "priorvla_tiny", "--exp-name", "x", "--no-progress"])
+    assert options.dry_run and not options.progress and config.exp_name == "x" and config.name == "priorvla_tiny"
+    options, config = train_entry._parse(["priorvla_tiny", "--resume", "--no-resume", "--model.n-sq", "3"])
+    assert not options.resume and config.model.n_sq == 3
+    with pytest.raises(SystemExit) as info:
+        train_entry.main(["train.py", "priorvla_tiny", "--help"])
+    out = capsys.readouterr().out
+    assert info.value.code == 0
+    for flag in ("--resume", "--overwrite", "--dry-run", "--multihost", "--exp-name", "--model.n-sq"):
+        assert flag in out, flag
+    assert "continue from the latest checkpoint" in out and "the run's name under" in out
+
+
 @pytest.fixture(scope="module")
 def lerobot_config(tmp_path_factory, tiny_dataset):
     """priorvla_tiny on the tiny LeRobot dataset (libero layout) with its norm stats, two loader threads

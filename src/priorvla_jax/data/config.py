@@ -174,7 +174,8 @@ class LoaderConfig:
         batches, `prefetch` steps ahead.
       worker_type: "thread" (cheap start, shares the dataset) or "process" (no GIL; each opens the dataset).
       prefetch: batches kept in flight.
-      host_index / host_count: this host's slice [host_index * B/host_count, (host_index + 1) * B/host_count).
+      host_index / host_count: this host's slice [host_index * B/host_count, (host_index + 1) * B/host_count)
+        (the trainer sets both from JAX's process index and count).
       augment: apply the training-only image augmentation (JAX) to each batch.
       augment_geometric: with `augment`, also crop (95%) and rotate (+-5 deg) the non-wrist cameras; off, only
         the colour jitter runs. Off for fixed simulated cameras where the object spans a few pixels: the crop
@@ -186,7 +187,7 @@ class LoaderConfig:
     num_workers: int = 0
     worker_type: WorkerType = "thread"
     prefetch: int = 2
-    host_index: int = 0
-    host_count: int = 1
+    host_index: int = 0  # this host's index (the trainer sets it from JAX's process index)
+    host_count: int = 1  # hosts the global batch is split over (the trainer sets it from JAX's process count)
     augment: bool = False
     augment_geometric: bool = True

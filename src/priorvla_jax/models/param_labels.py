@@ -40,8 +40,8 @@ class Pi05FinetuneSpec:
     """The pi0.5 baselines: full fine-tuning, or openpi's LoRA recipe (LoRA on the LLM einsums of both
     experts, the rest of the LLM frozen, SigLIP and the projections trainable)."""
 
-    base: pi05.Pi05Config = pi05.Pi05Config()
-    mode: Literal["full", "lora"] = "full"
+    base: pi05.Pi05Config = pi05.Pi05Config()  # the pi0.5 model
+    mode: Literal["full", "lora"] = "full"  # full fine-tune, or LoRA (needs the "_lora" gemma variants)
 
     def __post_init__(self):
         has_lora = bool(self.base.vlm.lora_configs or self.base.action_expert.lora_configs)

@@ -34,16 +34,16 @@ DEFAULT_CAMERAS = ("base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb")
 
 @dataclasses.dataclass(frozen=True)
 class Pi05Config:
-    paligemma_variant: str = "gemma_2b"
-    action_expert_variant: str = "gemma_300m"
-    siglip_variant: str = "So400m/14"
-    vocab_size: int = gemma.PALIGEMMA_VOCAB_SIZE
+    paligemma_variant: str = "gemma_2b"  # the VLM's gemma config (gemma.get_config name; "_lora" adds LoRA)
+    action_expert_variant: str = "gemma_300m"  # the action expert's gemma config
+    siglip_variant: str = "So400m/14"  # the vision tower's SigLIP config
+    vocab_size: int = gemma.PALIGEMMA_VOCAB_SIZE  # token embedding rows (the tokenizer's vocabulary)
     dtype: str = "bfloat16"  # activation dtype; parameters keep their own dtype
-    action_dim: int = 32
-    action_horizon: int = 50
-    max_token_len: int = 200
-    camera_keys: tuple[str, ...] = DEFAULT_CAMERAS
-    image_resolution: tuple[int, int] = (224, 224)
+    action_dim: int = 32  # padded state/action width
+    action_horizon: int = 50  # H, actions per chunk
+    max_token_len: int = 200  # prompt tokens (padded / truncated to this)
+    camera_keys: tuple[str, ...] = DEFAULT_CAMERAS  # image inputs, in token order
+    image_resolution: tuple[int, int] = (224, 224)  # (height, width) the model sees
     remat: str = "nothing_saveable"  # "none" | jax.checkpoint_policies name
     unroll_layers: bool = False  # fully unrolled layer loops (for XLA FLOP counts only)
 

@@ -52,16 +52,16 @@ def priorvla_groups(horizon: int) -> tg.GroupTable:
 
 @dataclasses.dataclass(frozen=True)
 class PriorVLAConfig:
-    base: pi05.Pi05Config = pi05.Pi05Config()
-    n_sq: int = 32
-    n_mq: int = 16
-    n_aq: int = 16
+    base: pi05.Pi05Config = pi05.Pi05Config()  # the pi0.5 model the experts come from
+    n_sq: int = 32  # Scene Queries (0: none, the w/o-SQ ablation)
+    n_mq: int = 16  # Motor Queries, the AE's reads of the PE (0: none; the PE is then not run)
+    n_aq: int = 16  # Action Queries (0: none, the w/o-AQ ablation)
     # Where the PE comes from: the pretrained action expert, re-drawn at random from `random_pe_seed`
     # (the Random-PE ablation, `random_prior_expert`), or no PE at all (w/o PE: no `_1` weights, no MQ).
     prior_expert: Literal["pretrained", "random", "none"] = "pretrained"
-    random_pe_seed: int = 0
-    trainable_prior_expert: bool = False
-    trainable_vision: bool = True
+    random_pe_seed: int = 0  # seed of the Random-PE re-draw
+    trainable_prior_expert: bool = False  # train the PE and its projections too (the Trainable-PE ablation)
+    trainable_vision: bool = True  # train SigLIP (False: the Frozen-ViT ablation)
 
     def __post_init__(self):
         for name in ("n_sq", "n_mq", "n_aq"):

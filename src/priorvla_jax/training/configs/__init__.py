@@ -1,0 +1,14 @@
+"""The registered training configs, one module per family (each lists its config names and a run command):
+
+    base.py        the dataclasses (TrainConfig and its parts), the registry, shared pieces
+    libero.py      LIBERO suites (paper Appendix B)
+    robotwin.py    RoboTwin 2.0 tasks in three data regimes, the ablations
+    real_robot.py  templates for a robot of your own
+    tiny.py        tiny CPU configs (tests, benchmarks)
+    sim.py         the simulated-ALOHA base and its adaptations (the main job)
+
+Importing this package registers them all; `priorvla_jax.training.config` is the usual way in.
+"""
+
+from priorvla_jax.training.configs import base  # noqa: F401  (first: the registry)
+from priorvla_jax.training.configs import libero, robotwin, real_robot, tiny, sim  # noqa: F401  (register)

@@ -1,0 +1,113 @@
+"""Simulated ALOHA (sim/): the project's own pretrain-then-adapt benchmark, small enough for the CPU.
+
+1. `pi05_sim_base`: pi0.5 ("pi05_sim", 1.55M parameters) trained from scratch on Hard train-pool demos of
+   both tasks (scripts/pretrain_sim_base.py); the result ships in pretrained/pi05_sim_base/ (params/ and
+   assets/trossen/norm_stats.json).
+2. `<variant>_sim`: adapts that base on a few Easy demos (the README main job runs `priorvla_sim`); the
+   base's norm stats are reused, as a frozen Prior Expert expects the normalisation it was trained with.
+
+    python scripts/pretrain_sim_base.py                   # pi05_sim_base
+    python scripts/quickstart.py                          # priorvla_sim, the main job
+    python train.py priorvla_no_sq_sim --exp-name run1    # an ablation on the same demos
+
+Configs: pi05_sim_base, and one per model variant (`<variant>_sim`, listed in `SIM_CONFIGS`), at most 8
+queries per group.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from priorvla_jax.data.config import DataConfig, LoaderConfig
+from priorvla_jax.data.lerobot_source import DatasetSpec
+from priorvla_jax.data.tokenizer import TINY_TOKENIZER_PATH
+from priorvla_jax.training.configs.base import (
+    OptimizerConfig,
+    TrainConfig,
+    WeightsConfig,
+    capped_queries,
+    check_one_per_variant,
+    model_base,
+    register,
+    spec,
+    variant_of,
+)
+
+SIM_BASE = model_base("pi05_sim")
+SIM_BASE_DIR = "pretrained/pi05_sim_base"
+SIM_PRETRAIN_DATA = "data/aloha_sim_hard_train"
+SIM_ADAPT_DATA = "data/aloha_sim_easy_adapt"
+# Demos and evaluation render the cameras at this size (the model's own); the policy transform would resize
+# them the same way in training and serving, so the model's resolution can change without re-simulating.
+SIM_DEMO_SIZE = (112, 112)
+SIM_DEMO_NOISE = 0.01  # rad, arm-joint noise on the executed commands of the pretraining demos
+# Actions executed per query (of H = 50) in the sim evaluation, chosen on train-pool validation seeds
+# (docs/sim.md), never on the evaluation seeds.
+SIM_EXECUTE_STEPS = 25
+# The sim cameras are fixed and the cube spans a few pixels of the top view: pi0.5's random crop shifts it by
+# up to 5% of the image (a third of its placement range), which helped teach the base to steer by the joint
+# state instead of the image (docs/sim.md, t=0 test). Colour jitter stays on for the Hard appearances.
+_SIM_LOADER = dict(augment=True, augment_geometric=False, num_workers=1)
+_SIM_DATA = DataConfig(
+    dataset=DatasetSpec(root=SIM_PRETRAIN_DATA),
+    assets_dir="assets/pi05_sim_base",  # the pretraining set's own stats; they ship with the base
+    policy="aloha",
+    policy_options=(("adapt_to_pi", False),),  # the sim's joints are already in pi0's convention
+    action_horizon=SIM_BASE.action_horizon,
+    tokenizer_path=str(TINY_TOKENIZER_PATH),
+    max_token_len=SIM_BASE.max_token_len,
+    discrete_state_input=True,  # pi0.5's way of taking the 14-D joint state: its bins in the prompt
+    image_size=SIM_BASE.image_resolution,  # demos are rendered at SIM_DEMO_SIZE and resized to this
+)
+
+SIM_CONFIGS = (
+    "priorvla_sim",
+    "priorvla_no_pe_sim",
+    "priorvla_random_pe_sim",
+    "priorvla_trainable_pe_sim",
+    "priorvla_no_sq_sim",
+    "priorvla_no_mq_sim",
+    "priorvla_no_aq_sim",
+    "priorvla_no_queries_sim",
+    "priorvla_frozen_vit_sim",
+    "pi05_full_sim",
+    "pi05_lora_sim",
+)
+check_one_per_variant(SIM_CONFIGS, "_sim")
+
+
+def sim_base() -> TrainConfig:
+    return TrainConfig(
+        name="pi05_sim_base",
+        model=spec("pi05_full", SIM_BASE),
+        data=_SIM_DATA,
+        loader=LoaderConfig(global_batch_size=32, **_SIM_LOADER),
+        optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=500, decay_steps=20_000, weight_decay=1e-4),
+        num_train_steps=20_000,
+        ema_decay=0.999,
+        log_interval=50,
+        save_interval=250,
+        keep_period=None,
+    )
+
+
+def sim_adapt(name: str) -> TrainConfig:
+    """The variant the name starts with, adapting the shipped sim base on the Easy demos."""
+    return TrainConfig(
+        name=name,
+        model=capped_queries(spec(variant_of(name, "_sim"), SIM_BASE), 8),
+        data=dataclasses.replace(_SIM_DATA, dataset=DatasetSpec(root=SIM_ADAPT_DATA), base_checkpoint_dir=SIM_BASE_DIR),
+        loader=LoaderConfig(global_batch_size=16, **_SIM_LOADER),
+        optimizer=OptimizerConfig(peak_lr=2e-4, decay_lr=2e-5, warmup_steps=50, decay_steps=600, weight_decay=1e-4),
+        weights=WeightsConfig("openpi", f"{SIM_BASE_DIR}/params"),
+        num_train_steps=600,
+        ema_decay=0.99,
+        log_interval=25,
+        save_interval=200,
+        keep_period=None,
+    )
+
+
+register(sim_base())
+for _name in SIM_CONFIGS:
+    register(sim_adapt(_name))
