@@ -14,11 +14,10 @@ coordinator address, process count and id from JAX's environment variables or th
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import sys
 from typing import Annotated
 
-from priorvla_jax.errors import reported_as_message
+from priorvla_jax.errors import closest_names, reported_as_message
 from priorvla_jax.training import config as _config
 
 
@@ -37,7 +36,7 @@ def _check_name(argv: list[str]) -> None:
     names = _config.names()
     name = next((a for a in argv[1:] if not a.startswith("-")), None)
     if name is not None and name not in names:
-        close = difflib.get_close_matches(name, names, n=5, cutoff=0.4)
+        close = closest_names(name, names, n=5, cutoff=0.4)
         sys.exit(f"error: unknown config {name!r}; closest: {', '.join(close) or '(none)'}\n"
                  f"run `python train.py --help` for the list of {len(names)} configs")
 

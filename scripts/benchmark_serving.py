@@ -130,7 +130,7 @@ def main() -> None:
 
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="bench_serving_"))
     if args.checkpoint is None:
-        from priorvla_jax.serving.tiny_checkpoint import write_random_checkpoint
+        from tiny_checkpoint import write_random_checkpoint  # scripts/, on sys.path as this script's folder
 
         checkpoint = write_random_checkpoint(args.config, tmp / "ckpt")
     else:

@@ -9,12 +9,24 @@ is a bug and keeps its traceback.
 from __future__ import annotations
 
 import contextlib
+import difflib
 import sys
 from collections.abc import Iterator
 
 
 class UserError(Exception):
     """The user's to fix; the message says what is wrong, where, and what to do."""
+
+
+def closest_names(name: str, choices, *, n: int = 3, cutoff: float = 0.3) -> list[str]:
+    """The choices closest to a misspelt name (difflib), best first."""
+    return difflib.get_close_matches(name, list(choices), n=n, cutoff=cutoff)
+
+
+def unknown_name_message(kind: str, name: str, choices, *, n: int = 3, cutoff: float = 0.3, shown=None) -> str:
+    """`unknown <kind> 'name'; closest: [...]`; when none is close, `shown` (default: all choices, sorted)."""
+    close = closest_names(name, choices, n=n, cutoff=cutoff)
+    return f"unknown {kind} {name!r}; closest: {close or (sorted(choices) if shown is None else shown)}"
 
 
 # What the entry points report as one message.

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import collections
 import math
-import re
 
 import tyro
 
@@ -19,7 +18,6 @@ from priorvla_jax.models import param_labels
 from priorvla_jax.models import pi05
 from priorvla_jax.models import variants
 
-_EXPERT_SUFFIX = re.compile(r"_(\d+)$")
 
 
 def top_level_group(path: str) -> str:
@@ -29,7 +27,7 @@ def top_level_group(path: str) -> str:
         return "vision (PaliGemma/img)"
     if parts[:2] == ["PaliGemma", "llm"]:
         for part in parts[2:]:
-            m = _EXPERT_SUFFIX.search(part)
+            m = pi05.EXPERT_SUFFIX.search(part)
             if m:
                 return f"llm expert {m.group(1)} (suffix _{m.group(1)})"
         return "llm expert 0 (VLM, incl. embedder)"

@@ -1,4 +1,4 @@
-"""Prompt formats of DESIGN.md §5, tokenisation with BOS and padding, errors, and the tiny model."""
+"""Prompt formats of docs/data.md ("Tokeniser"), tokenisation with BOS and padding, errors, and the tiny model."""
 
 import numpy as np
 import pytest

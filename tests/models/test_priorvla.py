@@ -1,4 +1,4 @@
-"""PriorVLA's structural guarantees (DESIGN.md §1), on a tiny float32 config with depth 2 and
+"""PriorVLA's structural guarantees (docs/architecture.md), on a tiny float32 config with depth 2 and
 non-degenerate parameters."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 
 from priorvla_jax.models import checkpoint
 from priorvla_jax.models import configs
-from priorvla_jax.models import init_utils
+from scripts.tiny_checkpoint import nondegenerate
 from priorvla_jax.models import priorvla
 from priorvla_jax.models import token_groups as tg
 
@@ -38,7 +38,7 @@ def s(make_observation):
     base = configs.get_model_config("pi05_tiny")
     assert base.vlm.depth >= 2
     model = priorvla.PriorVLA(priorvla.PriorVLAConfig(base=base, n_sq=4, n_mq=3, n_aq=2))
-    pi05_params = init_utils.nondegenerate(jax.jit(model.pi05.init)(jax.random.key(0)), seed=1)
+    pi05_params = nondegenerate(jax.jit(model.pi05.init)(jax.random.key(0)), seed=1)
     params = model.init_from_pi05(pi05_params, jax.random.key(2))
     obs = make_observation(base, batch=2, seed=0, masked_camera="right_wrist_0_rgb")
     x_t = jax.random.normal(jax.random.key(3), (2, base.action_horizon, base.action_dim))
@@ -334,7 +334,7 @@ def _mq_output(model, params, s, x_t):
 
 @pytest.mark.parametrize("pretrained", ["nondegenerate", "fresh"])
 def test_random_prior_expert_computes_something(s, pretrained):
-    """Random PE (DESIGN.md §3): every PE leaf re-drawn N(mean, std^2) of the leaf it replaces (a leaf with
+    """Random PE (docs/architecture.md, "Parameters"): every PE leaf re-drawn N(mean, std^2) of the leaf it replaces (a leaf with
     nothing to match, e.g. a fresh base's zero adaRMS kernels, gets a fan-in scaled draw), so the frozen
     random branch is not the identity: MQ's output depends on x_t, as it does with the pretrained PE."""
     pi05_params = s.pi05_params if pretrained == "nondegenerate" else jax.jit(s.model.pi05.init)(jax.random.key(0))

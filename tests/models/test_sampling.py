@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 
 from priorvla_jax.models import configs
-from priorvla_jax.models import init_utils
+from scripts.tiny_checkpoint import nondegenerate
 from priorvla_jax.models import pi05
 
 
 @pytest.fixture(scope="module")
 def tiny():
     model = pi05.Pi05(configs.get_model_config("pi05_tiny"))
-    params = init_utils.nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
+    params = nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
     return model, params
 
 

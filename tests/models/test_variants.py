@@ -62,7 +62,7 @@ def _openpi_groups(pi05_fixture_dir) -> dict[str, int]:
 
 
 def _expected_counts(name: str, c: dict[str, int]) -> dict[tuple[str, bool], int]:
-    """{(reporting group, trainable): count} of a full-size variant (DESIGN.md §3), from openpi's listing."""
+    """{(reporting group, trainable): count} of a full-size variant (docs/architecture.md, "Parameters"), from openpi's listing."""
     if name == "pi05_full":
         return {("vision", True): c["vision"], ("vlm", True): c["vlm"], ("action_expert", True): c["expert"],
                 ("projections", True): c["projections"]}
@@ -122,10 +122,10 @@ INERT = {"priorvla_no_mq": {"prior_expert", "prior_projections"}, "priorvla_no_q
 def tiny_superset():
     """Non-degenerate parameters of the full tiny PriorVLA: every other variant's tree but LoRA's is a
     subset of it (one init instead of eleven)."""
-    from priorvla_jax.models import init_utils
+    from scripts.tiny_checkpoint import nondegenerate
 
     model = param_labels.build_model(variants.get_variant("priorvla", configs.get_model_config("pi05_tiny")))
-    return checkpoint.flatten(init_utils.nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1))
+    return checkpoint.flatten(nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1))
 
 
 @pytest.mark.parametrize("name", sorted(variants.VARIANTS))
@@ -134,7 +134,7 @@ def test_tiny_variant_behaviour(name, make_observation, tiny_superset):
     variant routes to v_t (inert ones, e.g. the PE without Motor Queries, get exactly zero: it is not run),
     exactly the expected groups train (e.g. Frozen ViT: SigLIP is on the path but frozen), and sampling is
     finite."""
-    from priorvla_jax.models import init_utils
+    from scripts.tiny_checkpoint import nondegenerate
     from priorvla_jax.training import state as state_lib
 
     base = configs.get_model_config("pi05_tiny")
@@ -145,7 +145,7 @@ def test_tiny_variant_behaviour(name, make_observation, tiny_superset):
     if all(p in tiny_superset for p in shapes):
         params = checkpoint.unflatten({p: tiny_superset[p] for p in shapes})
     else:  # LoRA factors
-        params = init_utils.nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
+        params = nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
     assert {p: tuple(np.shape(x)) for p, x in checkpoint.flatten(params).items()} == {
         p: tuple(x.shape) for p, x in shapes.items()}
     obs = make_observation(base, batch=2, seed=1)

@@ -13,7 +13,7 @@ import optax
 import pytest
 
 from priorvla_jax.models import checkpoint as params_io
-from priorvla_jax.models import init_utils
+from scripts.tiny_checkpoint import nondegenerate
 from priorvla_jax.models import param_labels
 from priorvla_jax.training import checkpoints
 from priorvla_jax.training import config as config_lib
@@ -33,7 +33,7 @@ def tiny_config(tmp_path, name="priorvla_tiny", **overrides):
 def tiny_params():
     cfg = config_lib.get_config("priorvla_tiny")
     model = cfg.build_model()
-    return init_utils.nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
+    return nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
 
 
 def source_for(cfg, **kw):
@@ -207,7 +207,7 @@ def test_dry_run_full_size_priorvla(capsys):
 
     train_entry.main(["train.py", "priorvla_robotwin_standard", "--dry-run"])
     out = capsys.readouterr().out
-    # Exact: SigLIP 414,803,696 + AE 427,932,672 + its projections 2,165,792 + queries 98,304 (DESIGN.md §3).
+    # Exact: SigLIP 414,803,696 + AE 427,932,672 + its projections 2,165,792 + queries 98,304 (docs/architecture.md, "Parameters").
     assert "params trainable: 845000464" in out.splitlines()
     assert "params total: 3783630640" in out
     assert "scene_queries            scene_queries        2   float32" in out

@@ -14,7 +14,7 @@ SCRIPT = textwrap.dedent(
     """
     import dataclasses, json, sys
     import jax, numpy as np
-    from priorvla_jax.models import init_utils
+    from scripts.tiny_checkpoint import nondegenerate
     from priorvla_jax.training import config as C, sources, trainer
 
     out_dir = sys.argv[1]
@@ -24,7 +24,7 @@ SCRIPT = textwrap.dedent(
     # being shift-invariant) g is rounding noise and its sign differs between any two reduction orders.
     # eps = 1e-3 keeps the real optimiser but makes the update a smooth function of the gradient.
     base = dataclasses.replace(base, optimizer=dataclasses.replace(base.optimizer, eps=1e-3))
-    params = init_utils.nondegenerate(jax.jit(base.build_model().init)(jax.random.key(0)), seed=1)
+    params = nondegenerate(jax.jit(base.build_model().init)(jax.random.key(0)), seed=1)
 
     def run(name, devices=None, **kw):
         cfg = dataclasses.replace(base, exp_name=name, checkpoint_dir=out_dir, num_train_steps=2, log_interval=1,

@@ -12,7 +12,7 @@ import pytest
 from priorvla_jax.data.compute_norm_stats import compute_norm_stats
 from priorvla_jax.data.errors import NormStatsError
 from priorvla_jax.data.lerobot_source import DatasetSpec
-from priorvla_jax.models import init_utils
+from scripts.tiny_checkpoint import nondegenerate
 from priorvla_jax.training import checkpoints
 from priorvla_jax.training import config as config_lib
 from priorvla_jax.training import sources
@@ -35,7 +35,7 @@ def lerobot_cfg(tmp_path, tiny_dataset):
 @pytest.fixture(scope="module")
 def tiny_params():
     model = config_lib.get_config("priorvla_tiny_libero").build_model()
-    return init_utils.nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
+    return nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
 
 
 def test_missing_norm_stats_name_the_file_and_the_command(lerobot_cfg):

@@ -12,7 +12,7 @@ import numpy as np
 import optax
 import pytest
 
-from priorvla_jax.models import init_utils
+from scripts.tiny_checkpoint import nondegenerate
 from priorvla_jax.models import pi05
 from priorvla_jax.models.observation import Observation
 from priorvla_jax.training import config as config_lib
@@ -26,7 +26,7 @@ from priorvla_jax.training import trainer
 def tiny():
     cfg = dataclasses.replace(config_lib.get_config("priorvla_tiny"), ema_decay=None)
     model = cfg.build_model()
-    params = init_utils.nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
+    params = nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1)
     return cfg, model, params
 
 

@@ -1,5 +1,5 @@
 """Where a run's first weights come from: the LoRA baseline on a plain pi0.5 base (openpi fills the missing
-LoRA factors from a fresh init) and what its steps train; EMA off for LoRA (DESIGN.md §3)."""
+LoRA factors from a fresh init) and what its steps train; EMA off for LoRA (docs/architecture.md, "Parameters")."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from priorvla_jax.training import sources
 from priorvla_jax.training import state as state_lib
 from priorvla_jax.training import trainer
 
-LORA_STDDEV = 0.01  # DESIGN.md §3: A and B both N(0, 0.01^2)
+LORA_STDDEV = 0.01  # openpi's LoRA init: A and B both N(0, 0.01^2)
 PROJECTIONS = ("action_in_proj", "time_mlp_in", "time_mlp_out", "action_out_proj")
 
 
@@ -26,7 +26,7 @@ def _is_lora(path: str) -> bool:
 
 
 def _lora_trains(path: str) -> bool:
-    """DESIGN.md §3, written out independently of param_labels: LoRA factors, SigLIP, projections."""
+    """The trainable sets (docs/architecture.md), written out independently of param_labels: LoRA factors, SigLIP, projections."""
     return _is_lora(path) or path.startswith("PaliGemma/img/") or path.split("/")[0] in PROJECTIONS
 
 

@@ -1,4 +1,4 @@
-"""Training-only image augmentation in JAX (DESIGN.md §5), jittable, per example keyed.
+"""Training-only image augmentation in JAX (openpi's pi0.5 augmentation; docs/data.md), jittable, per example keyed.
 
 Non-wrist cameras: a random 95% crop resized back to full size and a rotation in [-5, 5] degrees, done as
 one affine resampling (bilinear, zeros outside). All cameras: colour jitter with brightness 0.3, contrast

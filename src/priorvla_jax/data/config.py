@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import logging
 import pathlib
 from typing import Any, Literal
 
 from priorvla_jax.data.errors import DataKeyError
+from priorvla_jax.errors import closest_names
 from priorvla_jax.data.lerobot_source import DatasetSpec
 from priorvla_jax.data.normalize import (
     NormMode,
@@ -94,7 +94,7 @@ class DataConfig:
         for t in self.task_choices:
             if t.name == self.task:
                 return t
-        close = difflib.get_close_matches(self.task, names, n=3, cutoff=0.5)
+        close = closest_names(self.task, names, n=3, cutoff=0.5)
         raise DataKeyError(f"unknown task {self.task!r} (closest: {close}); tasks of this config's dataset: {names}")
 
     def resolved_dataset(self) -> DatasetSpec:

@@ -45,15 +45,6 @@ class TokenizerNotFoundError(UserError, FileNotFoundError):
     """The SentencePiece model file is not at the configured path."""
 
 
-def require_key(mapping, key: str, *, where: str):
-    """Returns mapping[key] or raises DataKeyError naming the key, where it was looked for and what is there."""
-    try:
-        return mapping[key]
-    except KeyError:
-        available = sorted(str(k) for k in mapping.keys())
-        raise DataKeyError(f"{where}: missing key {key!r}; available keys: {available}") from None
-
-
 def as_array(value, *, key: str, where: str):
     """np.asarray(value), or DataShapeError naming the key when the value is no array (e.g. ragged lists)."""
     import numpy as np

@@ -193,8 +193,3 @@ class DataLoader:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def make_data_loader(data_config: DataConfig, loader_config: LoaderConfig, **kwargs) -> DataLoader:
-    return DataLoader(data_config, loader_config, **kwargs)
-

@@ -3,7 +3,7 @@
 File: `assets/<asset_id>/norm_stats.json` =
     {"norm_stats": {"state": {"mean": [...], "std": [...], "q01": [...], "q99": [...]}, "actions": {...}}}
 
-Formulas (openpi, DESIGN.md §5):
+Formulas (openpi's; docs/data.md, "Norm stats"):
     quantile: (x - q01) / (q99 - q01 + 1e-6) * 2 - 1        inverse: (y + 1) / 2 * (q99 - q01 + 1e-6) + q01
     z-score:  (x - mean) / (std + 1e-6)                      inverse: y * (std + 1e-6) + mean
 A stats vector longer than the data's last axis is sliced with a warning (openpi once padded stats to 32);

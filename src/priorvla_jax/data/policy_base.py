@@ -25,8 +25,7 @@ import numpy as np
 
 from priorvla_jax.data.errors import DataDtypeError, DataKeyError, DataShapeError, as_array
 from priorvla_jax.data.image_tools import to_hwc_uint8
-
-MODEL_CAMERAS: tuple[str, ...] = ("base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb")
+from priorvla_jax.models.cameras import MODEL_CAMERAS  # noqa: F401  (policies read it here)
 
 # A path into a nested request dict, e.g. ("images", "cam_high") or ("observation/state",).
 RequestPath = tuple[str, ...]

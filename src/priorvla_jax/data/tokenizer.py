@@ -1,4 +1,4 @@
-"""Prompt tokenisation as pi0.5 does it (DESIGN.md §5), with a local SentencePiece model.
+"""Prompt tokenisation as pi0.5 does it (docs/data.md, "Tokeniser"), with a local SentencePiece model.
 
 Two prompt formats:
   * with discrete state (`discrete_state_input=True`, pi0.5's default): the normalised state at its native

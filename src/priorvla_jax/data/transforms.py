@@ -1,4 +1,4 @@
-"""Composable sample transforms in openpi's order (DESIGN.md §5).
+"""Composable sample transforms in openpi's order (docs/data.md, "Transforms").
 
 Inputs:  repack -> policy inputs -> delta actions -> normalise -> default prompt -> resize images ->
          tokenise (with the normalised state at its native dimension) -> pad state/actions to action_dim.
@@ -280,7 +280,7 @@ def output_transforms(cfg: PipelineConfig) -> list[Transform]:
 
 def stats_transforms(policy: PolicySpec) -> Callable[[Mapping[str, Any]], tuple[np.ndarray, np.ndarray | None]]:
     """Vectorised repacked-request -> (state, actions) after policy inputs and delta actions (what norm stats
-    are computed over; DESIGN.md §5)."""
+    are computed over; docs/data.md, "Norm stats")."""
 
     def run(request: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray | None]:
         state, actions = policy.state_and_actions(request)

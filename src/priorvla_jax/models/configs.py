@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import difflib
 
+from priorvla_jax.errors import unknown_name_message
 from priorvla_jax.models.pi05 import Pi05Config
 
 MODEL_CONFIGS: dict[str, Pi05Config] = {
@@ -53,6 +53,5 @@ MODEL_CONFIGS: dict[str, Pi05Config] = {
 
 def get_model_config(name: str) -> Pi05Config:
     if name not in MODEL_CONFIGS:
-        close = difflib.get_close_matches(name, MODEL_CONFIGS, n=3, cutoff=0.3)
-        raise KeyError(f"unknown model config {name!r}; closest: {close or sorted(MODEL_CONFIGS)}")
+        raise KeyError(unknown_name_message("model config", name, MODEL_CONFIGS))
     return MODEL_CONFIGS[name]

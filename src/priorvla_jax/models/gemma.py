@@ -15,6 +15,10 @@ Conventions (openpi's pi0.5, checked against its fixtures):
 - Each layer sows its output hidden states (per expert) and its attention probabilities `[B, K, G, T, S]`
   into the `intermediates` collection (stacked over layers; only when the caller makes it mutable), so
   tests can check hidden states and the mask at every layer.
+
+Einsum axes (openpi's letters): B batch, T query tokens, S key/value tokens (the cache and T), D model
+width, N query heads, K key/value heads, G query heads per key/value head (N = K * G), H head width, C the
+stacked (k, v) pair of `kv_einsum`; in `qkv_einsum` (N = K), S is instead the stacked (q, k, v) triple.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@
 spec) and a parameter tree (arrays or ShapeDtypeStructs). Every leaf gets a `Label`:
 
 - `optimizer`: `frozen` (no gradient, no optimiser state), `scene_queries`, `motor_queries`,
-  `action_queries` (each with its own learning-rate multiplier, DESIGN.md §4) or `trainable` (x1.0);
+  `action_queries` (each with its own learning-rate multiplier, `OptimizerConfig.lr_multipliers`) or `trainable` (x1.0);
 - `report`: `vision`, `vlm`, `prior_expert`, `prior_projections`, `adaptation_expert`,
   `adaptation_projections`, `scene_queries`, `motor_queries`, `action_queries`, `action_expert`,
   `projections`, `lora`.
@@ -17,7 +17,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 import dataclasses
 import math
-import re
 from typing import Literal, NamedTuple, Union
 
 from priorvla_jax.models import checkpoint
@@ -25,9 +24,6 @@ from priorvla_jax.models import pi05
 from priorvla_jax.models import priorvla
 
 OPTIMIZER_GROUPS = ("frozen", "scene_queries", "motor_queries", "action_queries", "trainable")
-_SUFFIX = re.compile(r"_(\d+)$")
-_LORA_LEAF = re.compile(r"(^|_)lora_[ab]$")
-_PROJECTIONS = ("action_in_proj", "time_mlp_in", "time_mlp_out", "action_out_proj")
 
 
 class Label(NamedTuple):
@@ -55,16 +51,11 @@ class Pi05FinetuneSpec:
 ModelSpec = Union[priorvla.PriorVLAConfig, Pi05FinetuneSpec]
 
 
-def _expert_of(path: str) -> int:
-    for part in path.split("/")[2:]:
-        m = _SUFFIX.search(part)
-        if m:
-            return int(m.group(1))
-    return 0
+_expert_of = pi05.llm_expert_of
 
 
 def _projection_expert(name: str) -> int:
-    m = _SUFFIX.search(name)
+    m = pi05.EXPERT_SUFFIX.search(name)
     return int(m.group(1)) if m else 1
 
 
@@ -78,11 +69,11 @@ def label_path(spec: ModelSpec, path: str) -> Label:
             return Label("trainable", "vision")
         if is_llm:
             if spec.mode == "lora":
-                return Label("trainable", "lora") if _LORA_LEAF.search(parts[-1]) else Label(
+                return Label("trainable", "lora") if pi05.LORA_LEAF.search(parts[-1]) else Label(
                     "frozen", "vlm" if _expert_of(path) == 0 else "action_expert"
                 )
             return Label("trainable", "vlm" if _expert_of(path) == 0 else "action_expert")
-        if top in _PROJECTIONS:
+        if top in pi05.ACTION_PROJECTIONS:
             return Label("trainable", "projections")
         raise KeyError(f"parameter {path!r} is not part of pi0.5")
 
@@ -100,8 +91,8 @@ def label_path(spec: ModelSpec, path: str) -> Label:
             return Label("trainable", "adaptation_expert")
     if top in ("scene_queries", "motor_queries", "action_queries"):
         return Label(top, top)
-    base_name = _SUFFIX.sub("", top)
-    if base_name in _PROJECTIONS:
+    base_name = pi05.EXPERT_SUFFIX.sub("", top)
+    if base_name in pi05.ACTION_PROJECTIONS:
         expert = _projection_expert(top)
         if expert == priorvla.PE:
             return Label(pe_opt, "prior_projections")

@@ -25,11 +25,12 @@ import jax
 import jax.numpy as jnp
 
 from priorvla_jax.models import gemma
+from priorvla_jax.models.cameras import MODEL_CAMERAS
 from priorvla_jax.models import siglip
 from priorvla_jax.models import token_groups as tg
 from priorvla_jax.models.observation import Observation, check_observation
 
-DEFAULT_CAMERAS = ("base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb")
+DEFAULT_CAMERAS = MODEL_CAMERAS  # the default `camera_keys`
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,13 +174,25 @@ def initial_noise(rng, noise, shape):
     return noise
 
 
-_LORA_LEAF = re.compile(r"(^|_)lora_[ab]$")
-_EXPERT_SUFFIX = re.compile(r"_(\d+)$")
+LORA_LEAF = re.compile(r"(^|_)lora_[ab]$")
+# The expert of an LLM leaf: `_<i>` at the end of a path component (`q_einsum_1`, `mlp_2`); none: expert 0.
+EXPERT_SUFFIX = re.compile(r"_(\d+)$")
+# pi0.5's action-expert projections (top level; PriorVLA's Adaptation Expert has them again with `_2`).
+ACTION_PROJECTIONS = ("action_in_proj", "time_mlp_in", "time_mlp_out", "action_out_proj")
+
+
+def llm_expert_of(path: str) -> int:
+    """The expert index of a `PaliGemma/llm/...` leaf: the first `_<i>` suffix below `llm`, else 0 (the VLM)."""
+    for part in path.split("/")[2:]:
+        m = EXPERT_SUFFIX.search(part)
+        if m:
+            return int(m.group(1))
+    return 0
 
 
 def is_lora_path(path: str) -> bool:
     """LoRA factors, as openpi names them: `.../<einsum>/lora_{a,b}`, `.../mlp*/<weight>_lora_{a,b}`."""
-    return bool(_LORA_LEAF.search(path.rsplit("/", 1)[-1]))
+    return bool(LORA_LEAF.search(path.rsplit("/", 1)[-1]))
 
 
 def init_lora_leaves(config: Pi05Config, shapes: Mapping[str, tuple[int, ...]], rng) -> dict:
@@ -194,7 +207,7 @@ def init_lora_leaves(config: Pi05Config, shapes: Mapping[str, tuple[int, ...]], 
         parts = path.split("/")
         if parts[:2] != ["PaliGemma", "llm"] or not is_lora_path(path):
             raise ValueError(f"{path!r} is not a LoRA leaf of the LLM")
-        expert = next((int(m.group(1)) for p in parts[2:] if (m := _EXPERT_SUFFIX.search(p))), 0)
+        expert = llm_expert_of(path)
         gemma_config = config.vlm if expert == 0 else config.action_expert
         lora = gemma_config.lora("attn" if "attn" in parts else "ffn")
         if lora is None:

@@ -1,4 +1,4 @@
-"""PriorVLA: Dual Action Experts and Expert Queries on pi0.5 (paper §3, Appendix A; DESIGN.md §1-3).
+"""PriorVLA: Dual Action Experts and Expert Queries on pi0.5 (paper §3, Appendix A; docs/architecture.md).
 
 Three experts share one attention: 0 = the VLM (`PaliGemma/llm`, no suffix), 1 = the frozen Prior Expert
 (PE, suffix `_1`, the pretrained action expert), 2 = the trainable Adaptation Expert (AE, suffix `_2`, a
@@ -19,7 +19,6 @@ Parameters: pi0.5's tree (the PE = the pretrained action expert and its `action_
 from __future__ import annotations
 
 import dataclasses
-import re
 from typing import Literal
 
 import jax
@@ -36,7 +35,7 @@ QUERY_STDDEV = 0.02
 
 
 def priorvla_groups(horizon: int) -> tg.GroupTable:
-    """DESIGN.md §1's table. Positions: P = valid OBS tokens; N1, N2 get pi0.5's action positions."""
+    """The six-group table (docs/architecture.md, "One table"). Positions: P = valid OBS tokens; N1, N2 get pi0.5's action positions."""
     G = tg.TokenGroup
     return tg.GroupTable(
         (
@@ -90,34 +89,33 @@ def priorvla_lengths(config: PriorVLAConfig) -> dict[str, int]:
     return {tg.OBS: config.base.prefix_len, "SQ": config.n_sq, "N1": h, "MQ": config.n_mq, "AQ": config.n_aq, "N2": h}
 
 
+_JOINT = ("prefix", "step")  # a joint pass: per expert, the prefix groups then the step groups
 _QUERY_OF_GROUP = {"SQ": ("scene_queries", VLM), "MQ": ("motor_queries", PE), "AQ": ("action_queries", AE)}
-_PE_PROJECTIONS = ("action_in_proj", "time_mlp_in", "time_mlp_out", "action_out_proj")
-_EXPERT_1 = re.compile(r"^(.*)_1$")
 
 
 def is_prior_expert_path(path: str) -> bool:
     """Leaves of the PE: LLM leaves with a `_1` component, and the un-suffixed action projections."""
     parts = path.split("/")
     if parts[:2] == ["PaliGemma", "llm"]:
-        return any(_EXPERT_1.match(p) for p in parts[2:])
-    return parts[0] in _PE_PROJECTIONS
+        return any(p.endswith("_1") for p in parts[2:])
+    return parts[0] in pi05.ACTION_PROJECTIONS
 
 
 def _as_adaptation_path(path: str) -> str:
     """PE path -> the AE's path (`_1` -> `_2`; top-level projections get `_2`)."""
     parts = path.split("/")
-    if parts[0] in _PE_PROJECTIONS:
+    if parts[0] in pi05.ACTION_PROJECTIONS:
         return "/".join([parts[0] + "_2", *parts[1:]])
-    return "/".join(_EXPERT_1.sub(r"\1_2", p) if i >= 2 else p for i, p in enumerate(parts))
+    return "/".join(p[:-2] + "_2" if i >= 2 and p.endswith("_1") else p for i, p in enumerate(parts))
 
 
 def random_prior_expert(pretrained: dict, seed: int) -> dict:
-    """The Random-PE ablation's frozen branch (DESIGN.md §3): each PE leaf drawn N(mean, s^2) with the mean
+    """The Random-PE ablation's frozen branch (docs/architecture.md, "Parameters"): each PE leaf drawn N(mean, s^2) with the mean
     and standard deviation s of the pretrained leaf it replaces (over all its elements), so the random
     branch works at the pretrained one's scale. A fresh model's initialisers would not do: openpi
     zero-initialises the adaRMS modulation, which makes every PE layer the identity (MQ would read
     constants). A constant leaf has no spread to match (a from-scratch base's zero modulation kernels and
-    biases); it gets what `init_utils.nondegenerate` draws: kernels N(0, 1/fan_in), biases N(0, 0.05^2),
+    biases); it gets what `nondegenerate` (scripts/tiny_checkpoint.py) draws: kernels N(0, 1/fan_in), biases N(0, 0.05^2),
     scales c + N(0, 0.1^2). Only the PE's own leaves are drawn (one key per leaf, from `seed`).
     """
     key = jax.random.key(seed)
@@ -240,27 +238,14 @@ class PriorVLA:
         llm_params = {"params": params["PaliGemma"]["llm"]}
         if not collect_hidden:
             outs, _ = self.llm.apply(llm_params, *args)
-            return self._split_joint(layout, outs), None
+            return tg.split_outputs(layout, _JOINT, outs), None
         (outs, _), variables = self.llm.apply(llm_params, *args, mutable=["intermediates"])
         inter = variables["intermediates"]["layers"]
         per_layer = inter["hidden"][0]  # per expert: [L, B, T_e, D_e]
-        return self._split_joint(layout, outs), {
-            "hidden": self._split_joint(layout, per_layer, axis=1),
+        return tg.split_outputs(layout, _JOINT, outs), {
+            "hidden": tg.split_outputs(layout, _JOINT, per_layer, axis=1),
             "attn_probs": inter["attn"]["attn_probs"][0],
         }
-
-    def _split_joint(self, layout, per_expert, axis: int = 0):
-        """Per-expert outputs of a joint pass (prefix groups first within each expert) -> {group: array}."""
-        result, offsets = {}, {}
-        for stage in ("prefix", "step"):
-            for g in layout.table.stage_groups(stage):
-                n = layout.length_of[g.name]
-                if not n:
-                    continue
-                start = offsets.get(g.expert, 0)
-                result[g.name] = jax.lax.slice_in_dim(per_expert[g.expert], start, start + n, axis=axis + 1)
-                offsets[g.expert] = start + n
-        return result
 
     def velocity_from_hidden(self, params, n2_hidden):
         return pi05.linear(params["action_out_proj_2"], n2_hidden)
@@ -331,8 +316,3 @@ class PriorVLA:
             lambda x_t, t: self.forward(params, obs, x_t, jnp.broadcast_to(t, (b,)))["v_t"], noise, num_steps
         )
 
-
-def mask_picture_matrix(config: PriorVLAConfig) -> tuple[list[str], np.ndarray]:
-    """(group names, [G, G] allowed) straight from the model's table, for docs and tests."""
-    table = config.group_table()
-    return list(table.names), table.group_mask()

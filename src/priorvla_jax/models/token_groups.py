@@ -1,11 +1,14 @@
 """Token groups: the one table from which a model's sequence layout, RoPE positions and attention mask follow.
 
 A pi0.5-style VLA is one transformer whose tokens are routed to experts (weight sets) but attend jointly.
-Each token belongs to a group (DESIGN.md §1):
+Each token belongs to a group. pi0.5's table (`PI05_GROUPS` below), in full:
 
   group  expert  stage   RoPE position        attends to
   OBS    0       prefix  cumsum(valid) - 1    OBS
-  ...
+  ACT    1       step    P + i                OBS, ACT
+
+with P the number of valid OBS tokens of the example and i the token's index in its group. PriorVLA's
+six-group table is `priorvla.priorvla_groups` (printed in docs/architecture.md, "One table").
 
 `stage` says when a group is computed: `prefix` groups do not depend on the noisy actions and run once per
 sample into the KV cache; `step` groups run at every denoising step and read the cache. Within a stage the
@@ -23,6 +26,7 @@ from collections.abc import Mapping, Sequence
 import dataclasses
 from typing import Literal
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -183,16 +187,23 @@ def tokens_per_expert(
     return [jnp.concatenate(t, axis=1) if t else None for t in per_expert]
 
 
-def split_outputs(layout: Layout, stage: str, outputs: Sequence[jnp.ndarray | None]) -> dict[str, jnp.ndarray]:
-    """Inverse of `tokens_per_expert`: per-expert outputs -> {group name: [B, n_g, D_e]}."""
+def split_outputs(
+    layout: Layout, stage: str | Sequence[str], outputs: Sequence[jnp.ndarray | None], *, axis: int = 0
+) -> dict[str, jnp.ndarray]:
+    """Inverse of `tokens_per_expert`: per-expert outputs -> {group name: [B, n_g, D_e]}.
+
+    stage: one stage, or several in the order their tokens were concatenated within each expert (a joint
+      pass: ("prefix", "step")). axis: the batch axis (the token axis follows it; 1 for per-layer outputs
+      [L, B, T, D])."""
     result, offsets = {}, {}
-    for g in layout.table.stage_groups(stage):
-        n = layout.length_of[g.name]
-        if not n:
-            continue
-        start = offsets.get(g.expert, 0)
-        result[g.name] = outputs[g.expert][:, start : start + n]
-        offsets[g.expert] = start + n
+    for s in (stage,) if isinstance(stage, str) else stage:
+        for g in layout.table.stage_groups(s):
+            n = layout.length_of[g.name]
+            if not n:
+                continue
+            start = offsets.get(g.expert, 0)
+            result[g.name] = jax.lax.slice_in_dim(outputs[g.expert], start, start + n, axis=axis + 1)
+            offsets[g.expert] = start + n
     return result
 
 

@@ -1,15 +1,15 @@
 """Named model variants: PriorVLA, its ablations (paper Table 4 / Table 11) and the pi0.5 baselines.
 
 Each variant is a function of a base pi0.5 config, so every variant exists at full size and on tiny CPU
-configs alike. The trainable sets (DESIGN.md §3) follow from the spec through `param_labels`.
+configs alike. The trainable sets (docs/architecture.md, "Parameters") follow from the spec through `param_labels`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 import dataclasses
-import difflib
 
+from priorvla_jax.errors import unknown_name_message
 from priorvla_jax.models.param_labels import ModelSpec, Pi05FinetuneSpec
 from priorvla_jax.models.pi05 import Pi05Config
 from priorvla_jax.models.priorvla import PriorVLAConfig
@@ -43,6 +43,5 @@ VARIANTS: dict[str, tuple[str, Callable[[Pi05Config], ModelSpec]]] = {
 
 def get_variant(name: str, base: Pi05Config) -> ModelSpec:
     if name not in VARIANTS:
-        close = difflib.get_close_matches(name, VARIANTS, n=3, cutoff=0.3)
-        raise KeyError(f"unknown model variant {name!r}; closest: {close or sorted(VARIANTS)}")
+        raise KeyError(unknown_name_message("model variant", name, VARIANTS))
     return VARIANTS[name][1](base)

@@ -4,7 +4,7 @@
     out = policy.infer({"state": ..., "images": {"cam_high": ...}})   # {"actions": [H, A], "policy_timing": ...}
 
 Pipeline per request: validation (a map, finite numbers, numeric dtypes) -> the config's policy input
-transforms (DESIGN.md §5) -> the jitted sampler (compiled and warmed up at construction) -> the output
+transforms (docs/data.md, "Transforms") -> the jitted sampler (compiled and warmed up at construction) -> the output
 transforms -> a finiteness check (a non-finite result is an error, never a reply).
 
 Checkpoint directory: `<dir>/params/` (Orbax `{"params": tree}`, openpi's layout; loaded in bfloat16 by
@@ -35,7 +35,7 @@ from priorvla_jax.data import image_tools
 from priorvla_jax.data.errors import InvalidDataError, NormStatsError
 from priorvla_jax.data.normalize import NormStats, check_norm_stats, load_norm_stats, norm_stats_path
 from priorvla_jax.data.transforms import compose, input_transforms, output_transforms
-from priorvla_jax.models import checkpoint
+from priorvla_jax.models import checkpoint, pi05
 from priorvla_jax.models.observation import Observation
 
 logger = logging.getLogger(__name__)
@@ -135,12 +135,6 @@ def _compiled_sampler(model_spec, num_steps: int):
     return model, jax.jit(sample)
 
 
-def _cast(params, dtype):
-    if dtype is None:
-        return params
-    return jax.tree.map(lambda x: x.astype(dtype) if np.issubdtype(x.dtype, np.floating) else x, params)
-
-
 class Policy:
     """Config + parameters + norm stats -> `infer(request)`. Thread-safe; batches with `infer_batch`.
 
@@ -202,7 +196,7 @@ class Policy:
             {p: tuple(v.shape) for p, v in checkpoint.flatten(self.model.param_shapes()).items()},
             f"parameters for config {self.config_name!r}",
         )
-        self.params = jax.device_put(_cast(params, dtype))
+        self.params = jax.device_put(pi05.cast_floating(params, dtype))
         self.batch_sizes = tuple(sorted(set(int(b) for b in batch_sizes)))
         if not self.batch_sizes or self.batch_sizes[0] < 1:
             raise ValueError(f"batch_sizes must be positive integers, got {batch_sizes}")

@@ -1,4 +1,4 @@
-"""openpi's websocket policy protocol (DESIGN.md §6), served safely.
+"""openpi's websocket policy protocol (docs/serving.md, "Protocol"), served safely.
 
 Protocol (what `openpi-client`'s `WebsocketClientPolicy` speaks, unchanged):
   * websocket without compression; the server's first frame is the metadata map (msgpack-numpy);

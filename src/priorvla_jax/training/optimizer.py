@@ -1,4 +1,4 @@
-"""The paper's optimiser (Appendix B, DESIGN.md §4) over the trainable parameters only.
+"""The paper's optimiser (Appendix B; docs/training.md) over the trainable parameters only.
 
 AdamW (b1 0.9, b2 0.95, eps 1e-8, weight decay 1e-10) after one global-norm clip over all trainable
 parameters together; the learning rate follows openpi's warmup-cosine schedule (starting at

@@ -45,6 +45,7 @@ def fsdp_spec(shape: tuple[int, ...], fsdp: int, min_size: int) -> P:
 
 
 def fsdp_sharding(tree, mesh: Mesh, min_size: int = 2**20):
+    """A NamedSharding per leaf of `tree` (arrays or shape structs): `fsdp_spec` on the mesh's fsdp axis."""
     fsdp = mesh.shape["fsdp"]
     return jax.tree.map(lambda x: NamedSharding(mesh, fsdp_spec(tuple(x.shape), fsdp, min_size)), tree)
 

@@ -153,13 +153,6 @@ def _abstract(tree) -> bool:
     return any(isinstance(x, jax.ShapeDtypeStruct) for x in jax.tree.leaves(tree))
 
 
-def state_shardings(state, mesh, min_size: int):
-    return jax.tree.map(
-        lambda x: jax.sharding.NamedSharding(mesh, sharding.fsdp_spec(tuple(x.shape), mesh.shape["fsdp"], min_size)),
-        state,
-    )
-
-
 # --- checkpoint helpers -------------------------------------------------------------------------------------
 
 
@@ -261,7 +254,7 @@ def train(
             assets[f"{config.data.resolved_asset_id()}/norm_stats.json"] = stats
         done = checkpoints.saved_steps(exp_dir)
         abstract_state, _ = init_state(config, model.param_shapes())
-        shardings = state_shardings(abstract_state, mesh, fsdp_min_size)
+        shardings = sharding.fsdp_sharding(abstract_state, mesh, fsdp_min_size)
         if resume and done:
             state, tx = init_state(config, model.param_shapes())  # abstract: the structure to restore into
             state = _restore(exp_dir / str(done[-1]), state, model)

@@ -7,12 +7,11 @@ is imported; `priorvla_jax.training.config` re-exports all of it under its old n
 from __future__ import annotations
 
 import dataclasses
-import difflib
 from typing import Literal
 
 from priorvla_jax import paths
 from priorvla_jax.data.config import DataConfig, LoaderConfig
-from priorvla_jax.errors import UserError
+from priorvla_jax.errors import UserError, unknown_name_message
 from priorvla_jax.models import configs as model_configs
 from priorvla_jax.models import param_labels
 from priorvla_jax.models import variants
@@ -140,10 +139,8 @@ class UnknownConfigError(UserError, KeyError):
 
 def get_config(name: str) -> TrainConfig:
     if name not in _REGISTRY:
-        close = difflib.get_close_matches(name, _REGISTRY, n=5, cutoff=0.4)
-        raise UnknownConfigError(
-            f"unknown config {name!r}; closest: {close or names()[:10]} (python train.py --help lists all)"
-        )
+        message = unknown_name_message("config", name, names(), n=5, cutoff=0.4, shown=names()[:10])
+        raise UnknownConfigError(f"{message} (python train.py --help lists all)")
     return _REGISTRY[name]
 
 
