@@ -25,25 +25,26 @@ import jax
 import jax.numpy as jnp
 
 from priorvla_jax.models import gemma
+from priorvla_jax.models.cameras import MODEL_CAMERAS
 from priorvla_jax.models import siglip
 from priorvla_jax.models import token_groups as tg
 from priorvla_jax.models.observation import Observation, check_observation
 
-DEFAULT_CAMERAS = ("base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb")
+DEFAULT_CAMERAS = MODEL_CAMERAS  # the default `camera_keys`
 
 
 @dataclasses.dataclass(frozen=True)
 class Pi05Config:
-    paligemma_variant: str = "gemma_2b"
-    action_expert_variant: str = "gemma_300m"
-    siglip_variant: str = "So400m/14"
-    vocab_size: int = gemma.PALIGEMMA_VOCAB_SIZE
+    paligemma_variant: str = "gemma_2b"  # the VLM's gemma config (gemma.get_config name; "_lora" adds LoRA)
+    action_expert_variant: str = "gemma_300m"  # the action expert's gemma config
+    siglip_variant: str = "So400m/14"  # the vision tower's SigLIP config
+    vocab_size: int = gemma.PALIGEMMA_VOCAB_SIZE  # token embedding rows (the tokenizer's vocabulary)
     dtype: str = "bfloat16"  # activation dtype; parameters keep their own dtype
-    action_dim: int = 32
-    action_horizon: int = 50
-    max_token_len: int = 200
-    camera_keys: tuple[str, ...] = DEFAULT_CAMERAS
-    image_resolution: tuple[int, int] = (224, 224)
+    action_dim: int = 32  # padded state/action width
+    action_horizon: int = 50  # H, actions per chunk
+    max_token_len: int = 200  # prompt tokens (padded / truncated to this)
+    camera_keys: tuple[str, ...] = DEFAULT_CAMERAS  # image inputs, in token order
+    image_resolution: tuple[int, int] = (224, 224)  # (height, width) the model sees
     remat: str = "nothing_saveable"  # "none" | jax.checkpoint_policies name
     unroll_layers: bool = False  # fully unrolled layer loops (for XLA FLOP counts only)
 
@@ -173,13 +174,25 @@ def initial_noise(rng, noise, shape):
     return noise
 
 
-_LORA_LEAF = re.compile(r"(^|_)lora_[ab]$")
-_EXPERT_SUFFIX = re.compile(r"_(\d+)$")
+LORA_LEAF = re.compile(r"(^|_)lora_[ab]$")
+# The expert of an LLM leaf: `_<i>` at the end of a path component (`q_einsum_1`, `mlp_2`); none: expert 0.
+EXPERT_SUFFIX = re.compile(r"_(\d+)$")
+# pi0.5's action-expert projections (top level; PriorVLA's Adaptation Expert has them again with `_2`).
+ACTION_PROJECTIONS = ("action_in_proj", "time_mlp_in", "time_mlp_out", "action_out_proj")
+
+
+def llm_expert_of(path: str) -> int:
+    """The expert index of a `PaliGemma/llm/...` leaf: the first `_<i>` suffix below `llm`, else 0 (the VLM)."""
+    for part in path.split("/")[2:]:
+        m = EXPERT_SUFFIX.search(part)
+        if m:
+            return int(m.group(1))
+    return 0
 
 
 def is_lora_path(path: str) -> bool:
     """LoRA factors, as openpi names them: `.../<einsum>/lora_{a,b}`, `.../mlp*/<weight>_lora_{a,b}`."""
-    return bool(_LORA_LEAF.search(path.rsplit("/", 1)[-1]))
+    return bool(LORA_LEAF.search(path.rsplit("/", 1)[-1]))
 
 
 def init_lora_leaves(config: Pi05Config, shapes: Mapping[str, tuple[int, ...]], rng) -> dict:
@@ -194,7 +207,7 @@ def init_lora_leaves(config: Pi05Config, shapes: Mapping[str, tuple[int, ...]], 
         parts = path.split("/")
         if parts[:2] != ["PaliGemma", "llm"] or not is_lora_path(path):
             raise ValueError(f"{path!r} is not a LoRA leaf of the LLM")
-        expert = next((int(m.group(1)) for p in parts[2:] if (m := _EXPERT_SUFFIX.search(p))), 0)
+        expert = llm_expert_of(path)
         gemma_config = config.vlm if expert == 0 else config.action_expert
         lora = gemma_config.lora("attn" if "attn" in parts else "ffn")
         if lora is None:
