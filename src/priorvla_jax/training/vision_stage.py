@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from priorvla_jax.data import image_tools
 from priorvla_jax.data.augment import augment_images
 from priorvla_jax.models import siglip
 
@@ -103,8 +104,8 @@ def train_localizer(siglip_variant: str, width: int, images: np.ndarray, xy: np.
     tx = optax.adam(config.lr)
     opt = tx.init(params)
 
-    def to_unit(batch_uint8):
-        return jnp.asarray(batch_uint8).transpose(0, 2, 3, 1).astype(jnp.float32) / 255.0 * 2.0 - 1.0
+    def to_unit(batch_uint8):  # [B, 3, H, W] uint8 -> [B, H, W, 3] in [-1, 1], as the policy pipeline does
+        return image_tools.uint8_to_unit_range(batch_uint8.transpose(0, 2, 3, 1))
 
     @jax.jit
     def step(params, opt, images, target, valid, aug_key, ids):
