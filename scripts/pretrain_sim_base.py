@@ -4,7 +4,7 @@
    evaluation seeds, 10000+), 400-step episodes rendered at 112x112, noise-injected (config.SIM_DEMO_NOISE),
    to data/aloha_sim_hard_train (if missing; resumable; both cores simulate);
 2. their norm stats (if missing);
-3. on a fresh start, the vision stage (training/vision_stage.py): SigLIP learns the objects' table positions
+3. on a fresh start, the vision stage (training/vision_stage.py): SigLIP learns the objects' positions
    from labelled Hard train-pool renders (scene seeds 200000+; cached in the run folder);
 4. the `pi05_sim_base` config (pi0.5 at 1.55M parameters, random init but for that SigLIP) with the progress
    bar; rerunning resumes from the last checkpoint;
@@ -55,20 +55,23 @@ def initial_params(config, exp: pathlib.Path, vision: VisionStageConfig, workers
         size = base.image_resolution[0]
         t0 = time.perf_counter()
         views = object_views.render_views_parallel(scenes.BASE_TASKS, "hard", "train", seeds, vision.views_per_scene,
-                                                   size, workers=workers)
+                                                   size, cameras=tuple(vision.cameras), workers=workers)
         render_s = time.perf_counter() - t0
         train_rows, val_rows = vision_stage.split_scenes(vision.scenes_per_task, len(scenes.BASE_TASKS),
                                                          vision.views_per_scene, vision.val_fraction)
-        img, report = vision_stage.train_localizer(base.siglip_variant, base.vlm.width, views["images/cam_high"],
-                                                   views["xy"], views["mask"], train_rows, val_rows, vision)
+        images, labels, mask, train_rows, val_rows = vision_stage.stack_cameras(views, tuple(vision.cameras),
+                                                                                train_rows, val_rows)
+        img, report = vision_stage.train_localizer(base.siglip_variant, base.vlm.width, images, labels, mask,
+                                                   train_rows, val_rows, vision)
         cache.mkdir(parents=True, exist_ok=True)
         params_io.save_params(cache / "siglip", jax.device_get(img))
-        report = {"config": dataclasses.asdict(vision), "tasks": list(scenes.BASE_TASKS), "camera": "cam_high",
-                  "scene_seeds": [seeds[0], seeds[-1]], "renders": int(len(views["xy"])),
+        report = {"config": dataclasses.asdict(vision), "tasks": list(scenes.BASE_TASKS),
+                  "labels": "xyz (m) per object: TransferCube's cube; Insertion's peg, socket",
+                  "scene_seeds": [seeds[0], seeds[-1]], "renders": int(len(labels)),
                   "render_seconds": round(render_s, 1), **report}
         (cache / "stage.json").write_text(json.dumps(report, indent=1) + "\n")
-        rmse = report["val_rmse_m"]
-        print(f"  vision stage: held-out localisation RMSE (cm) {[round(100 * r, 2) for r in rmse] if rmse else None}")
+        for cam, rmse in report.get("val_rmse_m_by", {}).items():
+            print(f"  vision stage: held-out localisation RMSE (cm), {cam}: {[round(100 * r, 2) for r in rmse]}")
     img = params_io.restore_params(cache / "siglip")
     params = jax.jit(config.build_model().init)(jax.random.key(config.seed))
     params = jax.tree_util.tree_map(lambda x: x, params)

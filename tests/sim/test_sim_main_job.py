@@ -23,8 +23,9 @@ def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
     made = json.loads((out / "made.json").read_text())
     # The vision stage ran on its own scenes (never a demo, validation or evaluation seed) and is recorded.
     stage = made["vision_stage"]
-    assert stage["renders"] == 2 * 2 * 2 and stage["scene_seeds"][0] >= 200_000 and stage["config"]["steps"] == 2
-    assert len(stage["val_rmse_m"]) == 4
+    # 2 tasks x 2 scenes x 2 views, each seen by the 3 cameras.
+    assert stage["renders"] == 2 * 2 * 2 * 3 and stage["scene_seeds"][0] >= 200_000 and stage["config"]["steps"] == 2
+    assert len(stage["val_rmse_m"]) == 6 and set(stage["val_rmse_m_by"]) == set(vision.cameras)
     assert made["steps"] == 2 and made["data"]["episodes"] == 2 and made["data"]["mode"] == "hard"
     assert made["data"]["seeds_tried"] == {"transfer_cube": [0, 0], "insertion": [0, 0]}
     assert made["data"]["episode_steps"] == 400 and made["data"]["noise"] == config_lib.SIM_DEMO_NOISE

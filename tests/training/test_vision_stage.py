@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pytest
 
 from priorvla_jax.models import tree_paths
 from priorvla_jax.training import config as config_lib
@@ -43,3 +44,30 @@ def test_scene_split_holds_out_whole_scenes_per_task():
     assert len(val) == 2 * 2 * 3 and len(train) == 2 * 8 * 3
     assert set(train).isdisjoint(val) and sorted([*train, *val]) == list(range(60))
     assert {r // 3 for r in val} == {8, 9, 18, 19}  # the last two scenes of each task
+
+
+def test_stack_cameras_repeats_labels_per_camera_and_holds_out_the_same_scenes():
+    n = 6
+    views = {"images/cam_high": np.full((n, 3, 4, 4), 1, np.uint8), "images/cam_left_wrist": np.full((n, 3, 4, 4), 2, np.uint8),
+             "xyz": np.arange(n * 6, dtype=np.float32).reshape(n, 6), "mask": np.ones((n, 6), bool)}
+    images, labels, mask, train, val = vision_stage.stack_cameras(
+        views, ("cam_high", "cam_left_wrist"), np.array([0, 1, 2, 3]), np.array([4, 5]))
+    assert images.shape == (2 * n, 3, 4, 4) and labels.shape == mask.shape == (2 * n, 6)
+    assert images[:n].max() == 1 and images[n:].min() == 2  # camera-major
+    np.testing.assert_array_equal(labels[n:], views["xyz"])
+    assert train.tolist() == [0, 1, 2, 3, 6, 7, 8, 9]
+    assert {c: r.tolist() for c, r in val.items()} == {"cam_high": [4, 5], "cam_left_wrist": [10, 11]}
+    with pytest.raises(ValueError, match="cam_right_wrist"):
+        vision_stage.stack_cameras(views, ("cam_right_wrist",), np.array([0]), np.array([1]))
+
+
+def test_localizer_reports_the_validation_error_per_group():
+    rng = np.random.default_rng(1)
+    imgs, xy, mask = _squares(120, rng)
+    cfg = vision_stage.VisionStageConfig(steps=2, batch_size=8)
+    _, report = vision_stage.train_localizer("mu/14", 32, imgs, xy, mask, np.arange(100),
+                                             {"a": np.arange(100, 110), "b": np.arange(110, 120)}, cfg, log=None)
+    assert set(report["val_rmse_m_by"]) == {"a", "b"}
+    # The overall error pools both groups' squared errors (equal sizes: the mean of the squares).
+    a, b = np.asarray(report["val_rmse_m_by"]["a"][:2]), np.asarray(report["val_rmse_m_by"]["b"][:2])
+    np.testing.assert_allclose(report["val_rmse_m"][:2], np.sqrt((a**2 + b**2) / 2), rtol=1e-5)

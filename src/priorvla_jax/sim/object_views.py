@@ -3,8 +3,9 @@ known table positions (no expert, no episode).
 
 Per scene seed, `views_per_scene` renders: the first with the seed's own object poses, the others with the
 objects moved to fresh poses from the task's sampler (same scene, lights and distractors; a moved object may
-overlap a distractor). The arms stay at the start pose. Labels are the objects' xy [n_objects * 2] in
-metres: TransferCube's cube; Insertion's peg, then socket.
+overlap a distractor). The arms stay at the start pose. Labels are the objects' xyz [n_objects * 3] in
+metres: TransferCube's cube; Insertion's peg, then socket. z is where the object rests, so it carries Hard's
+table height (+-3 cm), which a policy must see to close the gripper at the right height.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 from priorvla_jax.sim import env as env_lib
 from priorvla_jax.sim import scenes
 
-NUM_LABELS = 4  # the most any task has: Insertion's peg xy + socket xy
+NUM_LABELS = 6  # the most any task has: Insertion's peg xyz + socket xyz
 
 
 def _view_pose_seed(seed: int, view: int) -> int:
@@ -27,7 +28,7 @@ def _view_pose_seed(seed: int, view: int) -> int:
 
 def render_views(task: str, mode: str, pool: str, seeds, views_per_scene: int, size: int,
                  cameras: tuple[str, ...] = ("cam_high",)) -> dict[str, np.ndarray]:
-    """-> {"images/<cam>": uint8 [N, 3, size, size], "xy": float32 [N, NUM_LABELS], "mask": bool [N, NUM_LABELS]}."""
+    """-> {"images/<cam>": uint8 [N, 3, size, size], "xyz": float32 [N, NUM_LABELS], "mask": bool [N, NUM_LABELS]}."""
     import mujoco
 
     if views_per_scene < 1:
@@ -46,15 +47,15 @@ def render_views(task: str, mode: str, pool: str, seeds, views_per_scene: int, s
                 mujoco.mj_forward(env.model, env.data)
             for c, img in env.render().items():
                 images[c].append(img)
-            labels.append(env.object_poses()[:, :2].ravel())
+            labels.append(env.object_poses()[:, :3].ravel())
     env.close()
     n = len(labels)
-    xy = np.zeros((n, NUM_LABELS), np.float32)
+    xyz = np.zeros((n, NUM_LABELS), np.float32)
     width = len(labels[0]) if n else 0
-    xy[:, :width] = np.asarray(labels, np.float32).reshape(n, width)
+    xyz[:, :width] = np.asarray(labels, np.float32).reshape(n, width)
     mask = np.zeros((n, NUM_LABELS), bool)
     mask[:, :width] = True
-    return {**{f"images/{c}": np.stack(v) for c, v in images.items()}, "xy": xy, "mask": mask}
+    return {**{f"images/{c}": np.stack(v) for c, v in images.items()}, "xyz": xyz, "mask": mask}
 
 
 def render_views_parallel(tasks, mode: str, pool: str, seeds, views_per_scene: int, size: int,

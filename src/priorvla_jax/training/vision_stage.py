@@ -1,4 +1,4 @@
-"""The sim base's vision stage: SigLIP learns to read the task objects' table positions off the top camera
+"""The sim base's vision stage: SigLIP learns to read the task objects' positions off the policy's cameras
 before pi0.5's training starts from it.
 
 Why: pi0.5's SigLIP comes pretrained on web-scale data; the sim base trains from random init on 200 demos,
@@ -6,8 +6,14 @@ so the action loss is its only teacher of where the cube is. That signal is weak
 different episodes differ by a few hundredths of a radian, and after a few steps the joint state already
 tells where the arm is heading), and a base trained that way steers by the state and never localises the
 cube (docs/sim.md: a linear probe of its image tokens predicts the cube worse than the mean). Regressing
-the objects' xy from labelled renders (`sim/object_views.py`) teaches the encoder that in minutes; pi0.5's
-training then starts with image tokens that carry the layout, and trains every parameter as before.
+the objects' xyz from labelled renders (`sim/object_views.py`) teaches the encoder that in minutes; pi0.5's
+training then starts with image tokens that carry the layout.
+
+Every camera's renders train the one SigLIP the policy applies to all of them, and z is a label: a base whose
+stage read x and y off the top camera alone closed its gripper 2-4 cm above a lowered table (Hard moves the
+table by up to 3 cm, which the top camera barely shows and the wrist cameras see as a shift of the table).
+Labels a camera cannot see (the cube outside a wrist camera's view) cost nothing but noise: the head learns
+their mean there.
 
 The regressor is SigLIP (the model's own variant and width, params under `img`, pi0.5's layout) followed by
 a small head on the mean of its tokens, which is dropped afterwards. The mean, not the flattened tokens:
@@ -47,6 +53,7 @@ class VisionStageConfig:
         scenes_per_task: Hard train-pool scenes rendered per task (seeds SCENE_SEED0, SCENE_SEED0 + 1, ...).
         views_per_scene: renders per scene, the objects moved between them (sim/object_views.py).
         val_fraction: the last scenes of each task, held out to report the localisation error.
+        cameras: the aloha cameras rendered; each render is a training row with the same labels.
         steps: optimiser steps.
         batch_size: renders per step.
         lr: Adam learning rate (constant).
@@ -57,7 +64,8 @@ class VisionStageConfig:
     scenes_per_task: int = 600
     views_per_scene: int = 8
     val_fraction: float = 0.1
-    steps: int = 2000
+    cameras: tuple[str, ...] = ("cam_high", "cam_left_wrist", "cam_right_wrist")
+    steps: int = 3000
     batch_size: int = 64
     lr: float = 3e-4
     head_init_std: float = 0.05
@@ -65,7 +73,7 @@ class VisionStageConfig:
 
 
 class Localizer(nn.Module):
-    """images [B, H, W, 3] in [-1, 1] -> object xy [B, num_labels] (normalised)."""
+    """images [B, H, W, 3] in [-1, 1] -> object positions [B, num_labels] (normalised)."""
 
     siglip_variant: str
     width: int
@@ -90,11 +98,32 @@ def split_scenes(n_per_task: int, num_tasks: int, views: int, val_fraction: floa
     return np.asarray(train, np.int64), np.asarray(val, np.int64)
 
 
+def stack_cameras(views: dict[str, np.ndarray], cameras: tuple[str, ...], train_rows: np.ndarray,
+                  val_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """Every camera's renders as rows of one set, camera-major, the labels repeated per camera.
+
+    views: render_views' output (N renders per camera). -> (images [C * N, 3, H, W], labels, mask [C * N, K],
+    train rows, {camera: its validation rows}); a scene held out is held out in every camera.
+    """
+    missing = [c for c in cameras if f"images/{c}" not in views]
+    if missing:
+        raise ValueError(f"the renders hold no images for cameras {missing}; rendered: "
+                         f"{sorted(k.removeprefix('images/') for k in views if k.startswith('images/'))}")
+    n = len(views["xyz"])
+    images = np.concatenate([views[f"images/{c}"] for c in cameras])
+    labels, mask = np.tile(views["xyz"], (len(cameras), 1)), np.tile(views["mask"], (len(cameras), 1))
+    train = np.concatenate([train_rows + i * n for i in range(len(cameras))])
+    return images, labels, mask, train, {c: val_rows + i * n for i, c in enumerate(cameras)}
+
+
 def train_localizer(siglip_variant: str, width: int, images: np.ndarray, xy: np.ndarray, mask: np.ndarray,
-                    train_rows: np.ndarray, val_rows: np.ndarray, config: VisionStageConfig,
+                    train_rows: np.ndarray, val_rows: np.ndarray | dict[str, np.ndarray], config: VisionStageConfig,
                     log=print) -> tuple[dict, dict]:
-    """images: uint8 [N, 3, H, W]; xy, mask: [N, K]. -> (SigLIP params in pi0.5's `PaliGemma/img` layout,
-    {"train_loss": final, "val_rmse_m": per label or None, "seconds": ...})."""
+    """images: uint8 [N, 3, H, W]; xy (labels, metres), mask: [N, K]; val_rows: rows, or {group: rows}.
+
+    -> (SigLIP params in pi0.5's `PaliGemma/img` layout, {"train_loss": final, "val_rmse_m": per label over
+    every validation row (or None), "val_rmse_m_by": {group: per label} when val_rows names groups, ...}).
+    """
     k = xy.shape[1]
     m = mask[train_rows]
     mean = np.where(m.any(0), (xy[train_rows] * m).sum(0) / np.maximum(m.sum(0), 1), 0.0).astype(np.float32)
@@ -137,11 +166,16 @@ def train_localizer(siglip_variant: str, width: int, images: np.ndarray, xy: np.
                                  jnp.arange(config.batch_size))
         if log and (i % 250 == 0 or i == config.steps):
             log(f"  vision stage step {i}/{config.steps}: loss {float(loss):.4f} ({time.perf_counter() - t0:.0f} s)")
-    val_rmse = None
-    if len(val_rows):
-        pred = np.concatenate([np.asarray(predict(params, to_unit(images[val_rows[j:j + 128]])))
-                               for j in range(0, len(val_rows), 128)]) * std + mean
-        err = (pred - xy[val_rows]) ** 2 * mask[val_rows]
-        val_rmse = np.sqrt(err.sum(0) / np.maximum(mask[val_rows].sum(0), 1)).tolist()
-    return params["img"], {"head": "MLP (64 GELU units) on the mean of the tokens", "train_loss": float(loss), "val_rmse_m": val_rmse,
-                           "label_std_m": std.tolist(), "seconds": round(time.perf_counter() - t0, 1)}
+    def rmse(rows):
+        pred = np.concatenate([np.asarray(predict(params, to_unit(images[rows[j:j + 128]])))
+                               for j in range(0, len(rows), 128)]) * std + mean
+        err = (pred - xy[rows]) ** 2 * mask[rows]
+        return np.sqrt(err.sum(0) / np.maximum(mask[rows].sum(0), 1)).tolist()
+
+    groups = val_rows if isinstance(val_rows, dict) else None
+    all_val = np.concatenate(list(groups.values())) if groups else np.asarray(val_rows)
+    report = {"head": "MLP (64 GELU units) on the mean of the tokens", "train_loss": float(loss),
+              "val_rmse_m": rmse(all_val) if len(all_val) else None}
+    if groups:
+        report["val_rmse_m_by"] = {g: rmse(rows) for g, rows in groups.items() if len(rows)}
+    return params["img"], {**report, "label_std_m": std.tolist(), "seconds": round(time.perf_counter() - t0, 1)}
