@@ -11,6 +11,11 @@ Three numbers per (task, mode), on the expert's episodes of `seeds` (train-pool 
   (steps 40-50 of the chunk). Near 0: the policy does not localise the object; near 1: it does.
 - image swap at t = 25: images of seed i with the state of seed j; mean error to either seed's chunk. A
   policy that steers by the joint state follows j.
+- one-chunk path at t = path_t: from the expert's own state, the chunk's first path_steps actions are
+  executed in the simulator; where each arm's fingers end up against where the expert's own actions put
+  them (mm per axis), and the slope of the height error on Hard's table height: -1 is a policy that goes to
+  the average table's height whatever it sees, 0 one that sees the table. TransferCube's default t = 100
+  is the right arm's final descent to the cube.
 
 Only the expert's own observations are used (no closed loop), so the probes cost a few seconds a seed.
 """
@@ -39,6 +44,8 @@ class ProbeConfig:
         seeds: expert episodes (validation seeds, disjoint from the demos' and from the evaluation seeds).
         size: the image size sent (the demos' and the evaluation's).
         samples: chunks averaged per query (flow sampling is stochastic).
+        path_t: the one-chunk path probe's query step.
+        path_steps: actions of that chunk executed.
         json_out: also write the numbers here.
     """
 
@@ -49,6 +56,8 @@ class ProbeConfig:
     seeds: tuple[int, ...] = tuple(range(5000, 5010))
     size: int = 112
     samples: int = 3
+    path_t: int = 100
+    path_steps: int = 40
     json_out: str | None = None
 
 
@@ -59,6 +68,14 @@ def _request(ep: experts.Episode, t: int, state_from: experts.Episode | None = N
 
 def _chunk(client: WebsocketClient, request: dict, n: int, samples: int) -> np.ndarray:
     return np.mean([np.asarray(client.infer(request)["actions"])[:n] for _ in range(samples)], axis=0)
+
+
+def _finger_points_after(env: env_lib.AlohaSimEnv, ep: experts.Episode, t: int, actions: np.ndarray) -> np.ndarray:
+    """Replays the expert's first t actions of `ep`, then `actions`; -> each arm's finger point [2, 3] (m)."""
+    env.reset(ep.seed)
+    for a in np.concatenate([ep.actions[:t], actions]):
+        env.step(a)
+    return env.finger_points()
 
 
 def probe(config: ProbeConfig) -> dict:
@@ -80,7 +97,8 @@ def probe(config: ProbeConfig) -> dict:
         pred = np.stack([_chunk(client, _request(ep, 0), horizon, config.samples) for ep in episodes])[:, 40:50]
         expert = np.stack([ep.actions[:horizon] for ep in episodes])[:, 40:50]
         dp, de = (pred - pred.mean(0)).ravel(), (expert - expert.mean(0)).ravel()
-        out["t0_correlation"] = float(dp @ de / np.sqrt((dp @ dp) * (de @ de)))
+        norm = np.sqrt((dp @ dp) * (de @ de))
+        out["t0_correlation"] = float(dp @ de / norm) if norm > 0 else 0.0  # one chunk for every seed: blind
 
         to_image, to_state = [], []
         for i, a in enumerate(episodes):
@@ -90,6 +108,24 @@ def probe(config: ProbeConfig) -> dict:
                     to_image.append(np.abs(p - a.actions[25:25 + horizon]).mean())
                     to_state.append(np.abs(p - b.actions[25:25 + horizon]).mean())
         out["swap_error_to_image_seed"], out["swap_error_to_state_seed"] = float(np.mean(to_image)), float(np.mean(to_state))
+
+        t, n = config.path_t, config.path_steps
+        if not 0 <= t <= len(episodes[0].actions) - n or not 0 < n <= horizon:
+            raise ValueError(f"path_t={t} / path_steps={n}: need 0 < path_steps <= H = {horizon} and the chunk "
+                             f"inside the {len(episodes[0].actions)}-step episode")
+        physics = env_lib.AlohaSimEnv(env_lib.SimConfig(task=config.task, cameras=(), scene=scene))
+        errors, table_dz = [], []
+        for ep in episodes:
+            chunk = _chunk(client, _request(ep, t), n, config.samples)
+            errors.append(_finger_points_after(physics, ep, t, chunk) - _finger_points_after(physics, ep, t, ep.actions[t:t + n]))
+            table_dz.append(physics.scene.table_dz)
+        physics.close()
+    errors, table_dz = np.asarray(errors), np.asarray(table_dz)  # [seeds, arm, xyz] m, [seeds] m
+    out["path_error_mm"] = {arm: (1000 * np.abs(errors[:, i]).mean(0)).round(1).tolist() for i, arm in enumerate(("left", "right"))}
+    dz = table_dz - table_dz.mean()
+    out["path_z_error_slope_on_table_height"] = (
+        {arm: float(dz @ (errors[:, i, 2] - errors[:, i, 2].mean()) / (dz @ dz)) for i, arm in enumerate(("left", "right"))}
+        if dz @ dz > 0 else None)  # Easy: one table height
     return out
 
 
@@ -100,6 +136,10 @@ def main(config: ProbeConfig) -> None:
     print(f"  t = 0 vision: correlation of per-seed deviations {r['t0_correlation']:+.2f} (0: blind, 1: localises)")
     print(f"  image swap at t = 25: error to the image's seed {r['swap_error_to_image_seed']:.4f}, "
           f"to the state's seed {r['swap_error_to_state_seed']:.4f}")
+    print(f"  one chunk from t = {config.path_t}, {config.path_steps} steps: finger error (mm, x/y/z) {r['path_error_mm']}")
+    if r["path_z_error_slope_on_table_height"] is not None:
+        slopes = {arm: round(v, 2) for arm, v in r["path_z_error_slope_on_table_height"].items()}
+        print(f"  height error per table height {slopes} (-1: ignores the table's height, 0: sees it)")
     if config.json_out:
         with open(config.json_out, "w") as f:
             json.dump(r, f, indent=1)

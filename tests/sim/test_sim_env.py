@@ -138,3 +138,26 @@ def test_render_view_is_the_policy_camera_at_another_size(make_env):
     assert wrist.shape == (240, 320, 3) and not np.array_equal(wrist, big)
     with pytest.raises(ValueError, match="unknown camera 'cam_top'"):
         env.render_view("cam_top", 240, 320)
+
+
+def test_finger_points_mirror_at_start_and_carry_the_grasped_cube(make_env):
+    """The start pose is mirror-symmetric in x, and while the right gripper holds the lifted cube (reward 2),
+    its finger point moves with the cube as one rigid body."""
+    from priorvla_jax.sim import experts
+
+    env = make_env(cameras=())
+    env.reset(0)
+    left, right = env.finger_points()
+    np.testing.assert_allclose(left * [-1, 1, 1], right, atol=1e-4)  # 0.1 mm
+    plan = experts.plan("transfer_cube", 0, env.scene, env.config.max_steps)
+    points, cube, rewards = [], [], []
+    for a in plan:
+        rewards.append(env.step(a).reward)
+        points.append(env.finger_points()[1])
+        cube.append(env.object_poses()[0, :3])
+    held = [t for t, r in enumerate(rewards) if r == 2]
+    a, b = held[0], held[min(len(held) - 1, 40)]
+    carried = np.linalg.norm(cube[b] - cube[a])
+    assert carried > 0.1  # the cube is carried over 10 cm...
+    # ...with the fingers, up to the cube's slip in the grasp (~5 mm over this carry)
+    assert np.linalg.norm((points[b] - points[a]) - (cube[b] - cube[a])) < 0.05 * carried

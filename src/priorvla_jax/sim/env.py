@@ -230,6 +230,11 @@ class AlohaSimEnv:
     def observation(self) -> dict:
         return {"state": self.state(), "images": self.render(), "prompt": self.config.task_prompt}
 
+    def finger_points(self) -> np.ndarray:
+        """[2, 3] world position (m) midway between the frames of each arm's two finger bodies (left arm,
+        right arm): where the gripper closes, up to a fixed offset of the frames from the finger pads."""
+        return np.stack([(self.data.xpos[a] + self.data.xpos[b]) / 2 for a, b in self._finger_bodies])
+
     def object_poses(self) -> np.ndarray:
         """Current task object poses [n_objects, 7]."""
         return self.data.qpos[16:].reshape(-1, 7).copy()
@@ -248,6 +253,9 @@ class AlohaSimEnv:
         self.model, self.data = model, mujoco.MjData(model)
         self._n_substeps = int(round(CONTROL_DT / model.opt.timestep))
         self._contacts = _Contacts(model, self.config.task)
+        bid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)  # noqa: E731
+        self._finger_bodies = [(bid(f"vx300s_{arm}/left_finger_link"), bid(f"vx300s_{arm}/right_finger_link"))
+                               for arm in ("left", "right")]
         if self.config.cameras:
             self._renderer = mujoco.Renderer(model, self.config.height, self.config.width)
 
