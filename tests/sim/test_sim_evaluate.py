@@ -201,5 +201,55 @@ def test_config_errors():
         ev.EvalConfig(modes=("medium",))
     with pytest.raises(ValueError, match="execute_steps"):
         ev.EvalConfig(execute_steps=0)
+    with pytest.raises(ValueError, match="temporal_ensemble"):
+        ev.EvalConfig(temporal_ensemble=-0.1)
+    # Settings written before temporal ensembling existed still resume: the key appears only when it is set.
+    assert "temporal_ensemble" not in ev.EvalConfig().settings()
+    assert ev.EvalConfig(temporal_ensemble=0.01).settings()["temporal_ensemble"] == 0.01
     with pytest.raises(ValueError, match="seeds"):
         ev.EvalConfig(seeds=(1, 1))
+
+
+class _RecordingEnv:
+    """Stands in for AlohaSimEnv in run_episode: records the executed actions, never succeeds."""
+
+    def __init__(self, max_steps):
+        self.max_steps, self.t, self.max_reward, self.executed = max_steps, 0, 0, []
+
+    def reset(self, seed):
+        self.t, self.executed = 0, []
+        return {"t": 0}
+
+    def step(self, action):
+        self.executed.append(np.asarray(action))
+        self.t += 1
+        from priorvla_jax.sim.env import StepResult
+
+        return StepResult({"t": self.t}, 0, False, self.t >= self.max_steps)
+
+
+@pytest.mark.parametrize("k,m", [(1, 0.0), (2, 0.5), (3, 0.01)])
+def test_temporal_ensemble_averages_the_chunks_covering_each_step(k, m):
+    """Chunk q (queried at step q k) predicts 100 q + j for its j-th step. Executed at step s: the mean over
+    the queries q with 0 <= s - q k < H, oldest first weighted exp(-m i), of 100 q + (s - q k)."""
+    horizon, steps = 6, 20
+    env = _RecordingEnv(steps)
+    queries = []
+
+    def infer(obs):
+        q = len(queries)
+        queries.append(obs["t"])
+        return {"actions": np.repeat((100.0 * q + np.arange(horizon))[:, None], 14, 1)}
+
+    record, _ = ev.run_episode(env, infer, "transfer_cube", "easy", 0, k, temporal_ensemble=m)
+    assert queries == list(range(0, steps, k)) and record["queries"] == len(queries)
+    for s, action in enumerate(env.executed):
+        covering = [q for q in range(len(queries)) if 0 <= s - q * k < horizon]
+        weights = [math.exp(-m * i) for i in range(len(covering))]
+        want = sum(w * (100 * q + s - q * k) for w, q in zip(weights, covering)) / sum(weights)
+        np.testing.assert_allclose(action, want, rtol=1e-12, err_msg=f"step {s}")
+    # Without it, each chunk's own first k actions run.
+    queries.clear()
+    ev.run_episode(env, infer, "transfer_cube", "easy", 0, k)
+    want = [100 * q + j for q in range(len(queries)) for j in range(k)][:steps]
+    np.testing.assert_array_equal([a[0] for a in env.executed], want)

@@ -2,7 +2,9 @@
 
 Any server speaking the protocol works (ours, openpi's): the client connects, reads the metadata frame, then
 per query sends an `aloha` request from `AlohaSimEnv` and gets `{"actions": [H, 14], ...}` back. It executes
-the first `execute_steps` (k) actions of each chunk, then queries again (the paper executes 15 of 50).
+the first `execute_steps` (k) actions of each chunk, then queries again (the paper executes 15 of 50), or,
+with `temporal_ensemble` m (ACT's temporal ensembling), executes per step the weighted mean of what every
+chunk still covering that step predicted for it, the i-th oldest weighted exp(-m i).
 
 Episodes are (task, mode, seed): every seed of `seeds` runs in every scene mode (easy; hard with the `eval`
 appearance pool) for every task. The output folder holds
@@ -56,6 +58,9 @@ class EvalConfig:
         modes: any of "easy", "hard"; Hard draws from `hard_pool` (the held-out "eval" pool by default).
         seeds: episode seeds, run in every task x mode.
         execute_steps: k, actions executed from each returned chunk before querying again.
+        temporal_ensemble: ACT's temporal ensembling weight m (ACT: 0.01 with k = 1): each executed action is
+            the mean of the overlapping chunks' predictions for that step, the i-th oldest weighted
+            exp(-m i); None executes each chunk's own first k actions.
         max_steps: episode cap (400 steps = 8 s at 50 Hz, as ACT and LeRobot evaluate these tasks).
         height: image height of every camera sent to the policy.
         width: image width of every camera sent to the policy.
@@ -76,6 +81,7 @@ class EvalConfig:
     modes: tuple[str, ...] = MODES
     seeds: tuple[int, ...] = tuple(range(10_000, 10_050))
     execute_steps: int = 15
+    temporal_ensemble: float | None = None
     max_steps: int = env_lib.MAX_STEPS
     height: int = 224
     width: int = 224
@@ -100,6 +106,8 @@ class EvalConfig:
             env_lib.check_seed(s)
         if self.execute_steps < 1:
             raise ValueError(f"EvalConfig.execute_steps must be positive, got {self.execute_steps}")
+        if self.temporal_ensemble is not None and not (np.isfinite(self.temporal_ensemble) and self.temporal_ensemble >= 0):
+            raise ValueError(f"EvalConfig.temporal_ensemble must be None or a finite m >= 0, got {self.temporal_ensemble}")
         if self.save_videos and self.video_size is None and self.video_camera not in self.cameras:
             raise ValueError(f"EvalConfig.video_camera {self.video_camera!r} is not among the cameras {self.cameras}"
                              " (set video_size to render it apart)")
@@ -114,7 +122,8 @@ class EvalConfig:
 
     def settings(self) -> dict[str, Any]:
         """What defines an episode's outcome (besides the policy); must match on resume."""
-        return {"execute_steps": self.execute_steps, "max_steps": self.max_steps, "height": self.height,
+        ensemble = {} if self.temporal_ensemble is None else {"temporal_ensemble": self.temporal_ensemble}
+        return {"execute_steps": self.execute_steps, **ensemble, "max_steps": self.max_steps, "height": self.height,
                 "width": self.width, "cameras": list(self.cameras), "hard_pool": self.hard_pool, "prompt": self.prompt}
 
     def episodes(self) -> list[tuple[str, str, int]]:
@@ -127,7 +136,7 @@ def episode_name(task: str, mode: str, seed: int) -> str:
 
 
 def check_actions(reply: Any, k: int, name: str) -> np.ndarray:
-    """The first k actions [k, 14] of a reply, or an EvaluationError naming the episode."""
+    """The actions [H, 14] of a reply (H >= k), or an EvaluationError naming the episode."""
     if not isinstance(reply, dict) or "actions" not in reply:
         keys = sorted(reply) if isinstance(reply, dict) else type(reply).__name__
         raise EvaluationError(f"episode {name}: reply has no 'actions' (got {keys})")
@@ -137,7 +146,7 @@ def check_actions(reply: Any, k: int, name: str) -> np.ndarray:
     if actions.shape[0] < k:
         raise EvaluationError(f"episode {name}: the server returned {actions.shape[0]} actions per chunk, "
                               f"fewer than execute_steps={k}")
-    actions = actions[:k].astype(np.float64)
+    actions = actions.astype(np.float64)
     if not np.all(np.isfinite(actions)):
         raise EvaluationError(f"episode {name}: the server returned non-finite actions")
     return actions
@@ -149,23 +158,41 @@ def _frame(env: env_lib.AlohaSimEnv, obs: dict, camera: str, size: tuple[int, in
     return env.render_view(camera, *size)
 
 
+def ensembled(chunks: list[tuple[int, np.ndarray]], t: int, k: int, m: float) -> np.ndarray:
+    """Actions [k, 14] for steps t..t+k-1: per step, the mean of every chunk's prediction for it over the
+    chunks (query step, actions [H, 14]; oldest first) that cover it, the i-th oldest weighted exp(-m i)."""
+    out = []
+    for step in range(t, t + k):
+        preds = np.stack([a[step - t0] for t0, a in chunks if 0 <= step - t0 < len(a)])
+        w = np.exp(-m * np.arange(len(preds)))
+        out.append(np.einsum("c,ca->a", w, preds) / w.sum())
+    return np.stack(out)
+
+
 def run_episode(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], task: str, mode: str, seed: int,
-                k: int, video_camera: str | None = None,
-                video_size: tuple[int, int] | None = None) -> tuple[dict, list[np.ndarray]]:
-    """Runs one closed-loop episode: query, execute k actions, repeat until success or the step cap.
-    Returns the episode record and (if video_camera) the frames [H, W, 3] of every step, at video_size
-    (None: the policy's images)."""
+                k: int, video_camera: str | None = None, video_size: tuple[int, int] | None = None,
+                temporal_ensemble: float | None = None) -> tuple[dict, list[np.ndarray]]:
+    """Runs one closed-loop episode: query, execute k actions (each chunk's own, or ensembled over the
+    chunks covering each step), repeat until success or the step cap. Returns the episode record and (if
+    video_camera) the frames [H, W, 3] of every step, at video_size (None: the policy's images)."""
     name = episode_name(task, mode, seed)
     obs = env.reset(seed)
     frames = [] if video_camera is None else [_frame(env, obs, video_camera, video_size)]
     queries, t0 = 0, time.perf_counter()
+    chunks: list[tuple[int, np.ndarray]] = []  # (query step, actions), the ones still covering a step to come
     while True:
         try:
             reply = infer(obs)
         except Exception as err:  # ServerError (text frame), closed connection, ...
             raise EvaluationError(f"episode {name}: query {queries + 1} failed: {err}") from err
         queries += 1
-        for action in check_actions(reply, k, name):
+        actions = check_actions(reply, k, name)
+        if temporal_ensemble is None:
+            actions = actions[:k]
+        else:
+            chunks = [(q, a) for q, a in chunks if env.t - q < len(a)] + [(env.t, actions)]
+            actions = ensembled(chunks, env.t, k, temporal_ensemble)
+        for action in actions:
             result = env.step(action)
             obs = result.observation
             if video_camera is not None:
@@ -240,7 +267,7 @@ def _run_pending(config, infer, pending, records, out_dir, video_camera, log) ->
             if (task, mode) not in envs:
                 envs[(task, mode)] = env_lib.AlohaSimEnv(config.sim_config(mode, task))
             record, frames = run_episode(envs[(task, mode)], infer, task, mode, seed, config.execute_steps,
-                                         video_camera, config.video_size)
+                                         video_camera, config.video_size, config.temporal_ensemble)
             if video_camera is not None:
                 write_video(out_dir / "videos" / f"{task}_{mode}_seed{seed}.mp4", frames)
             append_record(out_dir, record)
