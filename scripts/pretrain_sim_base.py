@@ -59,8 +59,8 @@ def initial_params(config, exp: pathlib.Path, vision: VisionStageConfig, workers
         render_s = time.perf_counter() - t0
         train_rows, val_rows = vision_stage.split_scenes(vision.scenes_per_task, len(scenes.BASE_TASKS),
                                                          vision.views_per_scene, vision.val_fraction)
-        images, labels, mask, train_rows, val_rows = vision_stage.stack_cameras(views, tuple(vision.cameras),
-                                                                                train_rows, val_rows)
+        images, labels, mask, train_rows, val_rows = vision_stage.stack_cameras(
+            views, tuple(vision.cameras), train_rows, val_rows, tuple(vision.xy_cameras))
         img, report = vision_stage.train_localizer(base.siglip_variant, base.vlm.width, images, labels, mask,
                                                    train_rows, val_rows, vision)
         cache.mkdir(parents=True, exist_ok=True)
@@ -71,7 +71,8 @@ def initial_params(config, exp: pathlib.Path, vision: VisionStageConfig, workers
                   "render_seconds": round(render_s, 1), **report}
         (cache / "stage.json").write_text(json.dumps(report, indent=1) + "\n")
         for cam, rmse in report.get("val_rmse_m_by", {}).items():
-            print(f"  vision stage: held-out localisation RMSE (cm), {cam}: {[round(100 * r, 2) for r in rmse]}")
+            cm = [None if r is None else round(100 * r, 2) for r in rmse]
+            print(f"  vision stage: held-out localisation RMSE (cm; xyz per object), {cam}: {cm}")
     img = params_io.restore_params(cache / "siglip")
     params = jax.jit(config.build_model().init)(jax.random.key(config.seed))
     params = jax.tree_util.tree_map(lambda x: x, params)

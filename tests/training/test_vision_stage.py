@@ -31,7 +31,7 @@ def test_localizer_learns_a_pixel_position_and_returns_siglip_params():
     rmse = np.asarray(report["val_rmse_m"][:2])
     std = xy[val_rows, :2].std(0)
     assert np.all(rmse < 0.5 * std), (rmse, std)  # far better than predicting the mean
-    assert report["val_rmse_m"][2:] == [0.0, 0.0]  # masked labels never count
+    assert report["val_rmse_m"][2:] == [None, None]  # masked labels never count
     # The SigLIP subtree has the tiny pi0.5's own structure and shapes (the probe head is not in it).
     want = config_lib.get_config("pi05_full_tiny").build_model().param_shapes()["PaliGemma"]["img"]
     got_flat, want_flat = tree_paths.flatten(jax.device_get(img)), tree_paths.flatten(want)
@@ -57,6 +57,10 @@ def test_stack_cameras_repeats_labels_per_camera_and_holds_out_the_same_scenes()
     np.testing.assert_array_equal(labels[n:], views["xyz"])
     assert train.tolist() == [0, 1, 2, 3, 6, 7, 8, 9]
     assert {c: r.tolist() for c, r in val.items()} == {"cam_high": [4, 5], "cam_left_wrist": [10, 11]}
+    # With xy_cameras, the other cameras' rows count z only (labels x, y, z per object).
+    _, _, mask, _, _ = vision_stage.stack_cameras(views, ("cam_high", "cam_left_wrist"), np.arange(4), np.arange(4, 6),
+                                                  xy_cameras=("cam_high",))
+    assert mask[:n].all() and mask[n:].tolist() == [[False, False, True] * 2] * n
     with pytest.raises(ValueError, match="cam_right_wrist"):
         vision_stage.stack_cameras(views, ("cam_right_wrist",), np.array([0]), np.array([1]))
 

@@ -10,10 +10,10 @@ the objects' xyz from labelled renders (`sim/object_views.py`) teaches the encod
 training then starts with image tokens that carry the layout.
 
 Every camera's renders train the one SigLIP the policy applies to all of them, and z is a label: a base whose
-stage read x and y off the top camera alone closed its gripper 2-4 cm above a lowered table (Hard moves the
-table by up to 3 cm, which the top camera barely shows and the wrist cameras see as a shift of the table).
-Labels a camera cannot see (the cube outside a wrist camera's view) cost nothing but noise: the head learns
-their mean there.
+stage read x and y off the top camera alone closed its gripper up to 3 cm above a lowered table (Hard moves
+the table by up to 3 cm, which the wrist cameras see as a shift of the whole table). The wrist cameras' rows
+count for z only (`xy_cameras`): at the start pose they rarely see the cube, and regressing its x and y
+there too cost the top camera's x / y a factor 3 in held-out error.
 
 The regressor is SigLIP (the model's own variant and width, params under `img`, pi0.5's layout) followed by
 a small head on the mean of its tokens, which is dropped afterwards. The mean, not the flattened tokens:
@@ -54,6 +54,7 @@ class VisionStageConfig:
         views_per_scene: renders per scene, the objects moved between them (sim/object_views.py).
         val_fraction: the last scenes of each task, held out to report the localisation error.
         cameras: the aloha cameras rendered; each render is a training row with the same labels.
+        xy_cameras: the cameras whose rows count the objects' x and y; the others' count z (the table height).
         steps: optimiser steps.
         batch_size: renders per step.
         lr: Adam learning rate (constant).
@@ -65,6 +66,7 @@ class VisionStageConfig:
     views_per_scene: int = 8
     val_fraction: float = 0.1
     cameras: tuple[str, ...] = ("cam_high", "cam_left_wrist", "cam_right_wrist")
+    xy_cameras: tuple[str, ...] = ("cam_high",)
     steps: int = 3000
     batch_size: int = 64
     lr: float = 3e-4
@@ -99,11 +101,14 @@ def split_scenes(n_per_task: int, num_tasks: int, views: int, val_fraction: floa
 
 
 def stack_cameras(views: dict[str, np.ndarray], cameras: tuple[str, ...], train_rows: np.ndarray,
-                  val_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+                  val_rows: np.ndarray, xy_cameras: tuple[str, ...] | None = None,
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Every camera's renders as rows of one set, camera-major, the labels repeated per camera.
 
-    views: render_views' output (N renders per camera). -> (images [C * N, 3, H, W], labels, mask [C * N, K],
-    train rows, {camera: its validation rows}); a scene held out is held out in every camera.
+    views: render_views' output (N renders per camera, labels xyz per object). xy_cameras: the cameras whose
+    rows keep their x and y labels; the other cameras' rows keep z only (None: every camera keeps all).
+    -> (images [C * N, 3, H, W], labels, mask [C * N, K], train rows, {camera: its validation rows}); a scene
+    held out is held out in every camera.
     """
     missing = [c for c in cameras if f"images/{c}" not in views]
     if missing:
@@ -111,7 +116,9 @@ def stack_cameras(views: dict[str, np.ndarray], cameras: tuple[str, ...], train_
                          f"{sorted(k.removeprefix('images/') for k in views if k.startswith('images/'))}")
     n = len(views["xyz"])
     images = np.concatenate([views[f"images/{c}"] for c in cameras])
-    labels, mask = np.tile(views["xyz"], (len(cameras), 1)), np.tile(views["mask"], (len(cameras), 1))
+    is_z = np.arange(views["mask"].shape[1]) % 3 == 2
+    keep = [views["mask"] if xy_cameras is None or c in xy_cameras else views["mask"] & is_z for c in cameras]
+    labels, mask = np.tile(views["xyz"], (len(cameras), 1)), np.concatenate(keep)
     train = np.concatenate([train_rows + i * n for i in range(len(cameras))])
     return images, labels, mask, train, {c: val_rows + i * n for i, c in enumerate(cameras)}
 
@@ -122,7 +129,8 @@ def train_localizer(siglip_variant: str, width: int, images: np.ndarray, xy: np.
     """images: uint8 [N, 3, H, W]; xy (labels, metres), mask: [N, K]; val_rows: rows, or {group: rows}.
 
     -> (SigLIP params in pi0.5's `PaliGemma/img` layout, {"train_loss": final, "val_rmse_m": per label over
-    every validation row (or None), "val_rmse_m_by": {group: per label} when val_rows names groups, ...}).
+    every validation row (None for a label no row counts), "val_rmse_m_by": {group: per label} when val_rows
+    names groups, ...}).
     """
     k = xy.shape[1]
     m = mask[train_rows]
@@ -169,8 +177,8 @@ def train_localizer(siglip_variant: str, width: int, images: np.ndarray, xy: np.
     def rmse(rows):
         pred = np.concatenate([np.asarray(predict(params, to_unit(images[rows[j:j + 128]])))
                                for j in range(0, len(rows), 128)]) * std + mean
-        err = (pred - xy[rows]) ** 2 * mask[rows]
-        return np.sqrt(err.sum(0) / np.maximum(mask[rows].sum(0), 1)).tolist()
+        err, n = ((pred - xy[rows]) ** 2 * mask[rows]).sum(0), mask[rows].sum(0)
+        return [float(np.sqrt(e / c)) if c else None for e, c in zip(err, n)]  # None: no row counts that label
 
     groups = val_rows if isinstance(val_rows, dict) else None
     all_val = np.concatenate(list(groups.values())) if groups else np.asarray(val_rows)
