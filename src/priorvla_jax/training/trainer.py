@@ -263,11 +263,10 @@ def train(
         if stats is not None:
             assets[f"{config.data.resolved_asset_id()}/norm_stats.json"] = stats
         done = checkpoints.saved_steps(exp_dir)
-        abstract_state, _ = init_state(config, model.param_shapes())
+        abstract_state, tx = init_state(config, model.param_shapes())  # the structure to shard and restore into
         shardings = sharding.fsdp_sharding(abstract_state, mesh, fsdp_min_size)
         if resume and done:
-            state, tx = init_state(config, model.param_shapes())  # abstract: the structure to restore into
-            state = _restore(exp_dir / str(done[-1]), state, model)
+            state = _restore(exp_dir / str(done[-1]), abstract_state, model)
         else:
             state, tx = init_state(config, initial_params(config, model) if params is None else params)
         state = jax.device_put(state, shardings)
