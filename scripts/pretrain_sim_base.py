@@ -60,7 +60,7 @@ def initial_params(config, exp: pathlib.Path, vision: VisionStageConfig, workers
         train_rows, val_rows = vision_stage.split_scenes(vision.scenes_per_task, len(scenes.BASE_TASKS),
                                                          vision.views_per_scene, vision.val_fraction)
         images, labels, mask, train_rows, val_rows = vision_stage.stack_cameras(
-            views, tuple(vision.cameras), train_rows, val_rows, tuple(vision.xy_cameras))
+            views, tuple(vision.cameras), train_rows, val_rows, tuple(vision.xy_cameras), vision.xy_repeat)
         img, report = vision_stage.train_localizer(base.siglip_variant, base.vlm.width, images, labels, mask,
                                                    train_rows, val_rows, vision)
         cache.mkdir(parents=True, exist_ok=True)

@@ -58,9 +58,10 @@ def test_stack_cameras_repeats_labels_per_camera_and_holds_out_the_same_scenes()
     assert train.tolist() == [0, 1, 2, 3, 6, 7, 8, 9]
     assert {c: r.tolist() for c, r in val.items()} == {"cam_high": [4, 5], "cam_left_wrist": [10, 11]}
     # With xy_cameras, the other cameras' rows count z only (labels x, y, z per object).
-    _, _, mask, _, _ = vision_stage.stack_cameras(views, ("cam_high", "cam_left_wrist"), np.arange(4), np.arange(4, 6),
-                                                  xy_cameras=("cam_high",))
+    _, _, mask, train, _ = vision_stage.stack_cameras(views, ("cam_high", "cam_left_wrist"), np.arange(4),
+                                                      np.arange(4, 6), xy_cameras=("cam_high",), xy_repeat=2)
     assert mask[:n].all() and mask[n:].tolist() == [[False, False, True] * 2] * n
+    assert sorted(train.tolist()) == [0, 0, 1, 1, 2, 2, 3, 3, 6, 7, 8, 9]  # the xy camera's rows twice
     with pytest.raises(ValueError, match="cam_right_wrist"):
         vision_stage.stack_cameras(views, ("cam_right_wrist",), np.array([0]), np.array([1]))
 

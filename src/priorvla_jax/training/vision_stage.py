@@ -13,7 +13,8 @@ Every camera's renders train the one SigLIP the policy applies to all of them, a
 stage read x and y off the top camera alone closed its gripper up to 3 cm above a lowered table (Hard moves
 the table by up to 3 cm, which the wrist cameras see as a shift of the whole table). The wrist cameras' rows
 count for z only (`xy_cameras`): at the start pose they rarely see the cube, and regressing its x and y
-there too cost the top camera's x / y a factor 3 in held-out error.
+there too cost the top camera's x / y a factor 3 in held-out error. The top camera's rows are drawn
+`xy_repeat` times as often, as it alone carries x and y.
 
 The regressor is SigLIP (the model's own variant and width, params under `img`, pi0.5's layout) followed by
 a small head on the mean of its tokens, which is dropped afterwards. The mean, not the flattened tokens:
@@ -55,6 +56,7 @@ class VisionStageConfig:
         val_fraction: the last scenes of each task, held out to report the localisation error.
         cameras: the aloha cameras rendered; each render is a training row with the same labels.
         xy_cameras: the cameras whose rows count the objects' x and y; the others' count z (the table height).
+        xy_repeat: how many times as often an xy camera's training rows are drawn as another camera's.
         steps: optimiser steps.
         batch_size: renders per step.
         lr: Adam learning rate (constant).
@@ -67,7 +69,8 @@ class VisionStageConfig:
     val_fraction: float = 0.1
     cameras: tuple[str, ...] = ("cam_high", "cam_left_wrist", "cam_right_wrist")
     xy_cameras: tuple[str, ...] = ("cam_high",)
-    steps: int = 3000
+    xy_repeat: int = 2
+    steps: int = 5000
     batch_size: int = 64
     lr: float = 3e-4
     head_init_std: float = 0.05
@@ -101,12 +104,14 @@ def split_scenes(n_per_task: int, num_tasks: int, views: int, val_fraction: floa
 
 
 def stack_cameras(views: dict[str, np.ndarray], cameras: tuple[str, ...], train_rows: np.ndarray,
-                  val_rows: np.ndarray, xy_cameras: tuple[str, ...] | None = None,
+                  val_rows: np.ndarray, xy_cameras: tuple[str, ...] | None = None, xy_repeat: int = 1,
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Every camera's renders as rows of one set, camera-major, the labels repeated per camera.
 
     views: render_views' output (N renders per camera, labels xyz per object). xy_cameras: the cameras whose
     rows keep their x and y labels; the other cameras' rows keep z only (None: every camera keeps all).
+    xy_repeat: how many times an xy camera's rows appear in the train rows (uniform draws from them then
+    see it that much more often).
     -> (images [C * N, 3, H, W], labels, mask [C * N, K], train rows, {camera: its validation rows}); a scene
     held out is held out in every camera.
     """
@@ -119,7 +124,10 @@ def stack_cameras(views: dict[str, np.ndarray], cameras: tuple[str, ...], train_
     is_z = np.arange(views["mask"].shape[1]) % 3 == 2
     keep = [views["mask"] if xy_cameras is None or c in xy_cameras else views["mask"] & is_z for c in cameras]
     labels, mask = np.tile(views["xyz"], (len(cameras), 1)), np.concatenate(keep)
-    train = np.concatenate([train_rows + i * n for i in range(len(cameras))])
+    if xy_repeat < 1:
+        raise ValueError(f"xy_repeat must be a positive count, got {xy_repeat}")
+    repeat = [xy_repeat if xy_cameras is None or c in xy_cameras else 1 for c in cameras]
+    train = np.concatenate([np.tile(train_rows + i * n, r) for i, r in enumerate(repeat)])
     return images, labels, mask, train, {c: val_rows + i * n for i, c in enumerate(cameras)}
 
 
