@@ -131,19 +131,19 @@ def stack_cameras(views: dict[str, np.ndarray], cameras: tuple[str, ...], train_
     return images, labels, mask, train, {c: val_rows + i * n for i, c in enumerate(cameras)}
 
 
-def train_localizer(siglip_variant: str, width: int, images: np.ndarray, xy: np.ndarray, mask: np.ndarray,
+def train_localizer(siglip_variant: str, width: int, images: np.ndarray, labels: np.ndarray, mask: np.ndarray,
                     train_rows: np.ndarray, val_rows: np.ndarray | dict[str, np.ndarray], config: VisionStageConfig,
                     log=print) -> tuple[dict, dict]:
-    """images: uint8 [N, 3, H, W]; xy (labels, metres), mask: [N, K]; val_rows: rows, or {group: rows}.
+    """images: uint8 [N, 3, H, W]; labels (metres), mask: [N, K]; val_rows: rows, or {group: rows}.
 
     -> (SigLIP params in pi0.5's `PaliGemma/img` layout, {"train_loss": final, "val_rmse_m": per label over
     every validation row (None for a label no row counts), "val_rmse_m_by": {group: per label} when val_rows
     names groups, ...}).
     """
-    k = xy.shape[1]
+    k = labels.shape[1]
     m = mask[train_rows]
-    mean = np.where(m.any(0), (xy[train_rows] * m).sum(0) / np.maximum(m.sum(0), 1), 0.0).astype(np.float32)
-    var = ((xy[train_rows] - mean) ** 2 * m).sum(0) / np.maximum(m.sum(0), 1)
+    mean = np.where(m.any(0), (labels[train_rows] * m).sum(0) / np.maximum(m.sum(0), 1), 0.0).astype(np.float32)
+    var = ((labels[train_rows] - mean) ** 2 * m).sum(0) / np.maximum(m.sum(0), 1)
     std = np.where(var > 0, np.sqrt(var), 1.0).astype(np.float32)
     model = Localizer(siglip_variant, width, k)
     h, w = images.shape[2:]
@@ -173,7 +173,7 @@ def train_localizer(siglip_variant: str, width: int, images: np.ndarray, xy: np.
 
     predict = jax.jit(lambda p, x: model.apply({"params": p}, x))
     rng = np.random.default_rng(config.seed)
-    target = (xy - mean) / std
+    target = (labels - mean) / std
     t0, loss = time.perf_counter(), float("nan")
     for i in range(1, config.steps + 1):
         rows = train_rows[rng.integers(0, len(train_rows), config.batch_size)]
@@ -185,7 +185,7 @@ def train_localizer(siglip_variant: str, width: int, images: np.ndarray, xy: np.
     def rmse(rows):
         pred = np.concatenate([np.asarray(predict(params, to_unit(images[rows[j:j + 128]])))
                                for j in range(0, len(rows), 128)]) * std + mean
-        err, n = ((pred - xy[rows]) ** 2 * mask[rows]).sum(0), mask[rows].sum(0)
+        err, n = ((pred - labels[rows]) ** 2 * mask[rows]).sum(0), mask[rows].sum(0)
         return [float(np.sqrt(e / c)) if c else None for e, c in zip(err, n)]  # None: no row counts that label
 
     groups = val_rows if isinstance(val_rows, dict) else None
