@@ -134,6 +134,8 @@ def main(
     vision: VisionStageConfig | None = None,
     vision_workers: int = 2,
     weights: Literal["ema", "live"] = "ema",
+    demo_noise: float | None = None,
+    window_noise: float | None = None,
 ) -> pathlib.Path:
     """Pretrains the simulated pi0.5 base: Hard train-pool demos, the vision stage, training, export.
 
@@ -151,6 +153,8 @@ def main(
         vision_workers: simulator processes for the vision stage's renders.
         weights: what the export holds: "ema" (the run's served weights) or "live" (the optimiser's current
             weights, for probing a run in progress while the EMA still lags; never shipped).
+        demo_noise: the demos' arm-joint noise (rad; default: config SIM_DEMO_NOISE).
+        window_noise: the demos' noise in the free-motion windows (rad; default: config SIM_DEMO_WINDOW_NOISE).
     """
     from priorvla_jax.data.compute_norm_stats import compute_norm_stats
     from priorvla_jax.data.lerobot_source import DatasetSpec
@@ -174,7 +178,10 @@ def main(
     if not export_only:
         print(f"[1/5] Hard train-pool demos, {episodes_per_task} per task -> {root}")
         demos.generate(root, tasks=scenes.BASE_TASKS, mode="hard", pool="train", num_episodes=episodes_per_task,
-                       start_seed=0, height=h, width=w, noise=config_lib.SIM_DEMO_NOISE, workers=demo_workers)
+                       start_seed=0, height=h, width=w,
+                       noise=config_lib.SIM_DEMO_NOISE if demo_noise is None else demo_noise,
+                       window_noise=config_lib.SIM_DEMO_WINDOW_NOISE if window_noise is None else window_noise,
+                       workers=demo_workers)
         stats = config.data.norm_stats_file()
         if not stats.is_file():
             print(f"[2/5] norm stats -> {stats}")
@@ -202,7 +209,8 @@ def main(
         "recipe": "pi0.5 from random init, full training (scripts/pretrain_sim_base.py)",
         "data": {"root": str(root), "mode": "hard", "pool": "train", "episodes": info["total_episodes"],
                  "frames": info["total_frames"], "seeds_tried": {t: [s[0], s[-1]] for t, s in seeds.items() if s},
-                 "image_size": [h, w], "episode_steps": demo_settings["max_steps"], "noise": demo_settings["noise"]},
+                 "image_size": [h, w], "episode_steps": demo_settings["max_steps"], "noise": demo_settings["noise"],
+                 "window_noise": demo_settings.get("window_noise", 0.0)},
         "discrete_state_input": config.data.discrete_state_input,
         "hardware": hardware(),
         "num_train_steps": config.num_train_steps,

@@ -68,7 +68,7 @@ def test_worker_processes_keep_the_same_seeds_and_episodes(tmp_path):
     """Two simulator processes stage the same episodes (bit for bit) as one, and keep the same seeds: the
     first num_episodes successes in seed order. Short 30-step episodes keep it fast."""
     kw = dict(tasks=("transfer_cube",), mode="hard", num_episodes=2, height=16, width=16, cameras=("cam_high",),
-              progress=False, max_steps=30, noise=0.01)
+              progress=False, max_steps=30, noise=0.01, window_noise=0.03)
     # 30 steps never reach success: every seed fails, so both runs try max_attempts seeds and keep none.
     for workers, name in ((1, "one"), (2, "two")):
         with pytest.raises(RuntimeError, match="no successful transfer_cube episode in seeds 0..2"):
@@ -80,3 +80,25 @@ def test_worker_processes_keep_the_same_seeds_and_episodes(tmp_path):
         np.testing.assert_array_equal(a["actions"], b["actions"])
     with pytest.raises(ValueError, match="workers must be at least 1"):
         demos.generate(tmp_path / "bad", workers=0, **kw)
+
+
+def test_a_finished_dataset_made_with_other_settings_is_not_reused(tmp_path, capsys):
+    """generate() on a complete dataset checks the staged settings first: other noise settings raise (they
+    are other data), and settings staged before window noise existed count as window_noise 0."""
+    import json
+
+    root = tmp_path / "done"
+    (root / "meta").mkdir(parents=True)
+    (root / "meta" / "info.json").write_text("{}")
+    staging = demos.staging_dir(root)
+    staging.mkdir()
+    legacy = {"tasks": ["transfer_cube"], "mode": "hard", "pool": "train", "height": 32, "width": 32,
+              "cameras": ["cam_high"], "start_seed": 0, "noise": 0.01, "max_steps": 400}
+    (staging / "settings.json").write_text(json.dumps(legacy))
+    kw = dict(tasks=("transfer_cube",), mode="hard", num_episodes=1, height=32, width=32, cameras=("cam_high",),
+              progress=False, noise=0.01)
+    demos.generate(root, **kw)
+    assert "already complete" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="other settings.*'window_noise': 0.03"):
+        demos.generate(root, window_noise=0.03, **kw)
+    assert json.loads((staging / "settings.json").read_text()) == legacy  # the failed call changed nothing

@@ -76,6 +76,32 @@ def test_noise_moves_the_executed_arm_but_records_the_plan(make_env):
     assert np.all(fade[stop:] == 0) and np.any(fade[: stop - 40] != 0)
 
 
+def test_window_noise_is_larger_in_the_free_motion_windows_only(make_env):
+    """The noise's standard deviation is window_noise inside the task's free-motion windows (measured over
+    many seeds), the base noise between them, ramped linearly at the edges; Insertion's noise still stops
+    before its precise phase. A window-noise replay still records the plan and completes the task."""
+    # 300 steps: the step index is the TIMING_STEPS index. TransferCube's windows: (0, 50), (120, 165).
+    env = experts.noise_envelope("transfer_cube", 300, 0.01, 0.03)
+    np.testing.assert_allclose(env[[0, 20, 40, 130, 155]], 0.03)
+    np.testing.assert_allclose(env[[50, 80, 110, 120, 165, 250]], 0.01)
+    np.testing.assert_allclose(env[45], 0.015)  # halfway down the ramp: 0.03 x 0.5, above the 0.01 base
+    ins = experts.noise_envelope("insertion", 300, 0.01, 0.03)
+    np.testing.assert_allclose(ins[[10, 60]], 0.03)
+    assert np.all(ins[175:] == 0) and ins[100] == 0.01
+    offsets = np.stack([experts.joint_noise("transfer_cube", s, 300, 0.01, 0.03) for s in range(64)])
+    arms = offsets[..., experts.ARM_JOINTS]
+    assert 0.025 < arms[:, :40].std() < 0.035 and 0.025 < arms[:, 130:155].std() < 0.035
+    assert 0.008 < arms[:, 60:110].std() < 0.012 and 0.008 < arms[:, 175:].std() < 0.012
+    assert np.all(offsets[..., [6, 13]] == 0)
+    # With window_noise 0 the offsets are the base noise's exactly (the recorded v7 demos' schedule).
+    np.testing.assert_array_equal(experts.joint_noise("insertion", 3, 400, 0.01, 0.0),
+                                  experts.joint_noise("insertion", 3, 400, 0.01))
+    clean = experts.run_expert(make_env(mode="hard", cameras=()), 4)
+    noisy = experts.run_expert(make_env(mode="hard", cameras=()), 4, noise=0.01, window_noise=0.03)
+    np.testing.assert_array_equal(noisy.actions, clean.actions)
+    assert noisy.success
+
+
 @pytest.mark.parametrize("mode", ["easy", "hard"])
 def test_mirrored_transfer_is_a_new_task_its_expert_completes(make_env, mode):
     """The downstream task: the cube starts on the left half, the left arm picks it and the right arm ends

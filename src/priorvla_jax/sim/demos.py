@@ -72,7 +72,7 @@ def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple
 _WORKER_ENVS: dict = {}
 
 
-def _simulate(config, seed: int, noise: float, path: pathlib.Path) -> bool:
+def _simulate(config, seed: int, noise: tuple[float, float], path: pathlib.Path) -> bool:
     """Runs the expert for one seed and stages it; returns whether it succeeded (in any process)."""
     from priorvla_jax.sim import env as env_lib
     from priorvla_jax.sim import experts
@@ -80,7 +80,7 @@ def _simulate(config, seed: int, noise: float, path: pathlib.Path) -> bool:
     env = _WORKER_ENVS.get(config)
     if env is None:
         env = _WORKER_ENVS[config] = env_lib.AlohaSimEnv(config)
-    ep = experts.run_expert(env, seed, noise=noise)
+    ep = experts.run_expert(env, seed, noise=noise[0], window_noise=noise[1])
     _save_staged(path, ep)
     return bool(ep.success)
 
@@ -99,6 +99,7 @@ def generate(
     repo_id: str = "priorvla/aloha_sim",
     progress: bool = True,
     noise: float = 0.0,
+    window_noise: float = 0.0,
     max_steps: int | None = None,
     workers: int = 1,
 ) -> pathlib.Path:
@@ -120,6 +121,8 @@ def generate(
       progress: show a progress bar per task.
       noise: arm-joint noise (rad) on the executed commands, recorded actions stay the expert's
         (experts.run_expert); 0 = plain replays.
+      window_noise: the arm-joint noise (rad) in the tasks' free-motion windows (experts.NOISE_WINDOWS), if
+        larger than `noise`.
       max_steps: episode length (default: the env's, 400).
       workers: simulator processes (each renders its own episodes); the kept seeds do not depend on it.
     """
@@ -129,11 +132,6 @@ def generate(
     from priorvla_jax.sim import scenes
 
     out = pathlib.Path(root)
-    if (out / "meta" / "info.json").is_file():
-        print(f"dataset already complete at {out}; nothing to do")
-        return out
-    if out.exists():  # a run killed while writing the dataset: rewrite it from the staged episodes
-        shutil.rmtree(out)
     if num_episodes < 1:
         raise ValueError(f"num_episodes must be positive, got {num_episodes}")
     if not tasks or len(set(tasks)) != len(tasks):
@@ -145,13 +143,22 @@ def generate(
                                        scene=scenes.SceneConfig(mode=mode, pool=pool), max_steps=max_steps)
                for task in tasks}
     staging = staging_dir(out)
-    staging.mkdir(parents=True, exist_ok=True)
     settings = {"tasks": list(tasks), "mode": mode, "pool": pool, "height": height, "width": width,
-                "cameras": list(cameras), "start_seed": start_seed, "noise": noise, "max_steps": max_steps}
+                "cameras": list(cameras), "start_seed": start_seed, "noise": noise, "window_noise": window_noise,
+                "max_steps": max_steps}
     settings_file = staging / "settings.json"
-    if settings_file.is_file() and json.loads(settings_file.read_text()) != settings:
-        raise ValueError(f"{staging} was staged with other settings {settings_file.read_text()}; "
-                         f"use another root or delete the staging folder")
+    staged = json.loads(settings_file.read_text()) if settings_file.is_file() else None
+    if staged is not None:
+        staged.setdefault("window_noise", 0.0)  # staged before window noise existed: there was none
+    if staged is not None and staged != settings:  # checked for a finished dataset too: never reuse other data
+        raise ValueError(f"{staging} was staged with other settings {settings_file.read_text()}, not {settings}; "
+                         f"use another root or delete {out} and the staging folder")
+    if (out / "meta" / "info.json").is_file():
+        print(f"dataset already complete at {out}; nothing to do")
+        return out
+    if out.exists():  # a run killed while writing the dataset: rewrite it from the staged episodes
+        shutil.rmtree(out)
+    staging.mkdir(parents=True, exist_ok=True)
     settings_file.write_text(json.dumps(settings))
     max_attempts = max_attempts or 2 * num_episodes
     kept: list[pathlib.Path] = []
@@ -175,9 +182,9 @@ def generate(
                 seed = batch[-1] + 1
                 todo = {s: stage_path(staging, task, s) for s in batch if not stage_path(staging, task, s).is_file()}
                 if pool_ctx is None:
-                    done = {s: _simulate(config, s, noise, p) for s, p in todo.items()}
+                    done = {s: _simulate(config, s, (noise, window_noise), p) for s, p in todo.items()}
                 else:
-                    futures = {s: pool_ctx.submit(_simulate, config, s, noise, p) for s, p in todo.items()}
+                    futures = {s: pool_ctx.submit(_simulate, config, s, (noise, window_noise), p) for s, p in todo.items()}
                     done = {s: f.result() for s, f in futures.items()}
                 new += len(done)
                 for s in batch:

@@ -13,7 +13,9 @@ pose made the arms jump by ~0.6 rad in the first steps, a motion no policy can r
 
 Demos may be noise-injected (DART-style): the executed command is the planned one plus a smooth random
 offset on the arm joints, while the recorded action is the plan, so the data shows how to return to the
-planned path from states slightly off it.
+planned path from states off it. Two scales: a small one everywhere (grasps and the handover tolerate it),
+and a larger one in the free-motion windows only (approaches, transport), where a policy's closed-loop
+drift is largest and a perturbation cannot break a grasp.
 """
 
 from __future__ import annotations
@@ -38,6 +40,17 @@ NOISE_CORRELATION = 0.95
 # the peg alignment starts) breaks most episodes, so there it fades out over the 25 steps before.
 NOISE_UNTIL = {"transfer_cube": None, "transfer_cube_mirrored": None, "insertion": 175}
 NOISE_FADE = 25
+# Free-motion windows (TIMING_STEPS units) where the larger window noise applies, ramped over
+# NOISE_WINDOW_RAMP steps inside each edge: TransferCube's approach (ending 10 steps before the gripper is
+# above the cube at 60) and transport (from 5 steps after it closes at 115 to the meeting at 165; the left
+# arm is still moving in). Insertion's approach only (above the objects at 85): after its grasps at 150 the
+# peg alignment starts at 175.
+NOISE_WINDOWS = {
+    "transfer_cube": ((0, 50), (120, 165)),
+    "transfer_cube_mirrored": ((0, 50), (120, 165)),
+    "insertion": ((0, 75),),
+}
+NOISE_WINDOW_RAMP = 10
 # MuJoCo 3 weld constraints apply little torque by default (torquescale); without raising it the mocap
 # cannot hold the wrist's roll and the grippers arrive rotated.
 WELD_TORQUE_SCALE = 5.0
@@ -292,33 +305,51 @@ class Episode:
 ARM_JOINTS = np.r_[0:6, 7:13]  # the 12 arm joints of an action [14] (grippers at 6 and 13)
 
 
-def joint_noise(task: str, seed: int, steps: int, scale: float) -> np.ndarray:
+def noise_envelope(task: str, steps: int, scale: float, window_scale: float = 0.0) -> np.ndarray:
+    """[steps] standard deviation (rad) of the arm-joint noise per step: `scale` everywhere, faded out over
+    NOISE_FADE steps before the task's precise phase (NOISE_UNTIL), and at least `window_scale` inside the
+    task's free-motion windows (NOISE_WINDOWS, ramped over NOISE_WINDOW_RAMP steps at their edges)."""
+    s = steps / TIMING_STEPS
+    t = np.arange(steps) / s  # in TIMING_STEPS units
+    floor = np.full(steps, float(scale))
+    if NOISE_UNTIL[task] is not None:
+        floor *= np.clip((NOISE_UNTIL[task] - t) / NOISE_FADE, 0.0, 1.0)
+    window = np.zeros(steps)
+    for a, b in NOISE_WINDOWS[task]:
+        up = np.clip((t - a) / NOISE_WINDOW_RAMP, 0.0, 1.0) if a > 0 else 1.0
+        window = np.maximum(window, np.minimum(up, np.clip((b - t) / NOISE_WINDOW_RAMP, 0.0, 1.0)))
+    return np.maximum(floor, window_scale * window)
+
+
+def joint_noise(task: str, seed: int, steps: int, scale: float, window_scale: float = 0.0) -> np.ndarray:
     """[steps, 14] smooth offsets on the arm joints (0 on the grippers): a stationary AR(1) process with
-    standard deviation `scale` (rad) and correlation NOISE_CORRELATION per step, seeded by the episode,
-    faded out before the task's precise phase (NOISE_UNTIL, in TIMING_STEPS units)."""
+    unit standard deviation and correlation NOISE_CORRELATION per step, seeded by the episode, times
+    noise_envelope(task, steps, scale, window_scale)."""
     rng = np.random.default_rng([seed, 0x6E6F697365])
     rho = NOISE_CORRELATION
     out = np.zeros((steps, 14))
-    x = rng.normal(size=len(ARM_JOINTS)) * scale
+    x = rng.normal(size=len(ARM_JOINTS))
     for t in range(steps):
-        x = rho * x + np.sqrt(1 - rho**2) * scale * rng.normal(size=len(ARM_JOINTS))
+        x = rho * x + np.sqrt(1 - rho**2) * rng.normal(size=len(ARM_JOINTS))
         out[t, ARM_JOINTS] = x
-    if NOISE_UNTIL[task] is not None:
-        s = steps / TIMING_STEPS
-        stop, fade = NOISE_UNTIL[task] * s, NOISE_FADE * s
-        out *= np.clip((stop - np.arange(steps)) / fade, 0.0, 1.0)[:, None]
-    return out
+    return out * noise_envelope(task, steps, scale, window_scale)[:, None]
 
 
-def run_expert(env: env_lib.AlohaSimEnv, seed: int, *, stop_on_success: bool = False, noise: float = 0.0) -> Episode:
+def run_expert(env: env_lib.AlohaSimEnv, seed: int, *, stop_on_success: bool = False, noise: float = 0.0,
+               window_noise: float = 0.0) -> Episode:
     """Plan and replay the expert in `env` for episode `seed`, recording every request and action.
 
     noise: standard deviation (rad) of the smooth offset added to the executed arm-joint commands; the
-    recorded actions stay the plan's (see the module docstring). 0 replays the plan exactly.
+    recorded actions stay the plan's (see the module docstring). 0 (and window_noise 0) replays the plan
+    exactly.
+    window_noise: the offset's standard deviation in the task's free-motion windows (NOISE_WINDOWS), if
+    larger than `noise`.
     """
     obs = env.reset(seed)
     actions = plan(env.config.task, seed, env.scene, env.config.max_steps)
-    offsets = joint_noise(env.config.task, seed, len(actions), noise) if noise > 0 else np.zeros_like(actions)
+    task = env.config.task
+    offsets = (joint_noise(task, seed, len(actions), noise, window_noise) if max(noise, window_noise) > 0
+               else np.zeros_like(actions))
     states, images, taken = [], {c: [] for c in env.config.cameras}, []
     success = False
     for a, offset in zip(actions, offsets):

@@ -36,6 +36,7 @@ from priorvla_jax.training.configs.sim import (  # noqa: F401
     SIM_BASE_DIR,
     SIM_DEMO_NOISE,
     SIM_DEMO_SIZE,
+    SIM_DEMO_WINDOW_NOISE,
     SIM_EXECUTE_STEPS,
     SIM_PRETRAIN_DATA,
 )

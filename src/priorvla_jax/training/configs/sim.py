@@ -41,6 +41,8 @@ SIM_ADAPT_DATA = "data/aloha_sim_easy_adapt"
 # them the same way in training and serving, so the model's resolution can change without re-simulating.
 SIM_DEMO_SIZE = (112, 112)
 SIM_DEMO_NOISE = 0.01  # rad, arm-joint noise on the executed commands of the pretraining demos
+# rad, the arm-joint noise in the demos' free-motion windows (sim/experts.py NOISE_WINDOWS); 0 = none.
+SIM_DEMO_WINDOW_NOISE = 0.0
 # Actions executed per query (of H = 50) in the sim evaluation, chosen on train-pool validation seeds
 # (docs/sim.md), never on the evaluation seeds.
 SIM_EXECUTE_STEPS = 25
