@@ -3,6 +3,7 @@
     python scripts/expert_success.py --num-seeds 50
     python scripts/expert_success.py --modes hard --pool eval --start-seed 10000
     python scripts/expert_success.py --noise 0.02          # noise-injected demos (as pretraining records them)
+    python scripts/expert_success.py --noise 0.01 --window-noise 0.03   # and more in the free-motion windows
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ def main(
     num_seeds: int = 50,
     start_seed: int = 0,
     noise: float = 0.0,
+    window_noise: float = 0.0,
     max_steps: int | None = None,
 ) -> None:
     """Success rate of the scripted experts (no rendering), per task x mode, with 95% Wilson intervals.
@@ -28,6 +30,7 @@ def main(
         num_seeds: consecutive seeds per task x mode.
         start_seed: the first seed.
         noise: arm-joint noise (rad) added to the executed commands (experts.run_expert).
+        window_noise: the noise (rad) in the tasks' free-motion windows (experts.NOISE_WINDOWS).
         max_steps: episode length (default: the env's, 400).
     """
     from priorvla_jax.sim import env as env_lib
@@ -39,7 +42,7 @@ def main(
                                                         max_steps=max_steps or env_lib.MAX_STEPS))
             t0, failed = time.perf_counter(), []
             for seed in range(start_seed, start_seed + num_seeds):
-                ep = experts.run_expert(env, seed, noise=noise)
+                ep = experts.run_expert(env, seed, noise=noise, window_noise=window_noise)
                 if not ep.success:
                     failed.append(f"{seed} (reward {ep.max_reward})")
             env.close()
