@@ -49,6 +49,7 @@ SIM_EXECUTE_STEPS = 25
 # The sim cameras are fixed and the cube spans a few pixels of the top view: pi0.5's random crop shifts it by
 # up to 5% of the image (a third of its placement range), which helped teach the base to steer by the joint
 # state instead of the image (docs/sim.md, t=0 test). Colour jitter stays on for the Hard appearances.
+# One loader thread: two threads or processes were within the noise of it on 2 cores (docs/training.md).
 _SIM_LOADER = dict(augment=True, augment_geometric=False, num_workers=1)
 _SIM_DATA = DataConfig(
     dataset=DatasetSpec(root=SIM_PRETRAIN_DATA),
