@@ -93,9 +93,17 @@ def test_window_noise_is_larger_in_the_free_motion_windows_only(make_env):
     assert 0.025 < arms[:, :40].std() < 0.035 and 0.025 < arms[:, 130:155].std() < 0.035
     assert 0.008 < arms[:, 60:110].std() < 0.012 and 0.008 < arms[:, 175:].std() < 0.012
     assert np.all(offsets[..., [6, 13]] == 0)
-    # With window_noise 0 the offsets are the base noise's exactly (the recorded v7 demos' schedule).
-    np.testing.assert_array_equal(experts.joint_noise("insertion", 3, 400, 0.01, 0.0),
-                                  experts.joint_noise("insertion", 3, 400, 0.01))
+    # With window_noise 0 (or below the base) the offsets are the v7 demos' schedule, computed here
+    # independently: an AR(1) of std 0.01 from the episode's stream, faded over NOISE_FADE before NOISE_UNTIL.
+    rng, rho = np.random.default_rng([3, 0x6E6F697365]), experts.NOISE_CORRELATION
+    old, x = np.zeros((400, 14)), rng.normal(size=12) * 0.01
+    for t in range(400):
+        x = rho * x + np.sqrt(1 - rho**2) * 0.01 * rng.normal(size=12)
+        old[t, experts.ARM_JOINTS] = x
+    s = 400 / experts.TIMING_STEPS
+    old *= np.clip((experts.NOISE_UNTIL["insertion"] * s - np.arange(400)) / (experts.NOISE_FADE * s), 0, 1)[:, None]
+    for window in (0.0, 0.005):
+        np.testing.assert_allclose(experts.joint_noise("insertion", 3, 400, 0.01, window), old, rtol=0, atol=1e-12)
     clean = experts.run_expert(make_env(mode="hard", cameras=()), 4)
     noisy = experts.run_expert(make_env(mode="hard", cameras=()), 4, noise=0.01, window_noise=0.03)
     np.testing.assert_array_equal(noisy.actions, clean.actions)

@@ -72,7 +72,7 @@ def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple
 _WORKER_ENVS: dict = {}
 
 
-def _simulate(config, seed: int, noise: tuple[float, float], path: pathlib.Path) -> bool:
+def _simulate(config, seed: int, noise: float, window_noise: float, path: pathlib.Path) -> bool:
     """Runs the expert for one seed and stages it; returns whether it succeeded (in any process)."""
     from priorvla_jax.sim import env as env_lib
     from priorvla_jax.sim import experts
@@ -80,7 +80,7 @@ def _simulate(config, seed: int, noise: tuple[float, float], path: pathlib.Path)
     env = _WORKER_ENVS.get(config)
     if env is None:
         env = _WORKER_ENVS[config] = env_lib.AlohaSimEnv(config)
-    ep = experts.run_expert(env, seed, noise=noise[0], window_noise=noise[1])
+    ep = experts.run_expert(env, seed, noise=noise, window_noise=window_noise)
     _save_staged(path, ep)
     return bool(ep.success)
 
@@ -182,9 +182,9 @@ def generate(
                 seed = batch[-1] + 1
                 todo = {s: stage_path(staging, task, s) for s in batch if not stage_path(staging, task, s).is_file()}
                 if pool_ctx is None:
-                    done = {s: _simulate(config, s, (noise, window_noise), p) for s, p in todo.items()}
+                    done = {s: _simulate(config, s, noise, window_noise, p) for s, p in todo.items()}
                 else:
-                    futures = {s: pool_ctx.submit(_simulate, config, s, (noise, window_noise), p) for s, p in todo.items()}
+                    futures = {s: pool_ctx.submit(_simulate, config, s, noise, window_noise, p) for s, p in todo.items()}
                     done = {s: f.result() for s, f in futures.items()}
                 new += len(done)
                 for s in batch:

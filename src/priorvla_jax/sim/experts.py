@@ -316,6 +316,7 @@ def noise_envelope(task: str, steps: int, scale: float, window_scale: float = 0.
         floor *= np.clip((NOISE_UNTIL[task] - t) / NOISE_FADE, 0.0, 1.0)
     window = np.zeros(steps)
     for a, b in NOISE_WINDOWS[task]:
+        # A window from the episode's start is on from its first step (the arm starts still; no ramp).
         up = np.clip((t - a) / NOISE_WINDOW_RAMP, 0.0, 1.0) if a > 0 else 1.0
         window = np.maximum(window, np.minimum(up, np.clip((b - t) / NOISE_WINDOW_RAMP, 0.0, 1.0)))
     return np.maximum(floor, window_scale * window)
