@@ -92,13 +92,41 @@ def test_a_finished_dataset_made_with_other_settings_is_not_reused(tmp_path, cap
     (root / "meta" / "info.json").write_text("{}")
     staging = demos.staging_dir(root)
     staging.mkdir()
-    legacy = {"tasks": ["transfer_cube"], "mode": "hard", "pool": "train", "height": 32, "width": 32,
+    legacy = {"tasks": ["transfer_cube"], "mode": "easy", "pool": "train", "height": 32, "width": 32,
               "cameras": ["cam_high"], "start_seed": 0, "noise": 0.01, "max_steps": 400}
     (staging / "settings.json").write_text(json.dumps(legacy))
-    kw = dict(tasks=("transfer_cube",), mode="hard", num_episodes=1, height=32, width=32, cameras=("cam_high",),
+    kw = dict(tasks=("transfer_cube",), mode="easy", num_episodes=1, height=32, width=32, cameras=("cam_high",),
               progress=False, noise=0.01)
     demos.generate(root, **kw)
     assert "already complete" in capsys.readouterr().out
     with pytest.raises(ValueError, match="other settings.*'window_noise': 0.03"):
         demos.generate(root, window_noise=0.03, **kw)
     assert json.loads((staging / "settings.json").read_text()) == legacy  # the failed call changed nothing
+
+
+def test_hard_demos_from_an_older_scene_revision_are_not_reused(tmp_path, capsys):
+    """Hard demos staged before the scene revision was recorded (revision 1: the table 15 mm too high) or
+    with another revision raise, naming the revisions; current ones are reused."""
+    import json
+
+    from priorvla_jax.sim import scenes
+
+    root = tmp_path / "done"
+    (root / "meta").mkdir(parents=True)
+    (root / "meta" / "info.json").write_text("{}")
+    staging = demos.staging_dir(root)
+    staging.mkdir()
+    current = {"tasks": ["transfer_cube"], "mode": "hard", "pool": "train", "height": 32, "width": 32,
+               "cameras": ["cam_high"], "start_seed": 0, "noise": 0.0, "window_noise": 0.0, "max_steps": 400,
+               "hard_scene_revision": scenes.HARD_SCENE_REVISION}
+    kw = dict(tasks=("transfer_cube",), mode="hard", num_episodes=1, height=32, width=32, cameras=("cam_high",),
+              progress=False)
+    (staging / "settings.json").write_text(json.dumps(current))
+    demos.generate(root, **kw)
+    assert "already complete" in capsys.readouterr().out
+    legacy = {k: v for k, v in current.items() if k != "hard_scene_revision"}
+    for staged in (legacy, {**current, "hard_scene_revision": scenes.HARD_SCENE_REVISION + 1}):
+        (staging / "settings.json").write_text(json.dumps(staged))
+        old = staged.get("hard_scene_revision", 1)
+        with pytest.raises(ValueError, match=f"Hard scenes are revision {old}, the simulator's are {scenes.HARD_SCENE_REVISION}"):
+            demos.generate(root, **kw)

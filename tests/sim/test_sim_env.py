@@ -105,6 +105,20 @@ def test_hard_table_height_moves_objects(make_env):
         assert hard.model.body("table").pos[2] == pytest.approx(dz)
 
 
+def test_hard_table_top_is_the_easy_table_top_moved_by_dz(make_env):
+    """Hard's textured box table stands where the stock mesh table does, up to its height offset: the cube
+    settles dz higher than in Easy (the box centred on the table body stood 15 mm too high)."""
+    easy, hard = make_env(cameras=()), make_env(mode="hard", cameras=())
+    for seed in (0, 3):
+        rest = []
+        for env in (easy, hard):
+            obs = env.reset(seed)
+            for _ in range(30):  # hold the start pose while the cube drops onto the table and settles
+                env.step(obs["state"])
+            rest.append(env.object_poses()[0, 2])
+        assert rest[1] - rest[0] == pytest.approx(hard.scene.table_dz, abs=1e-3), (seed, rest)
+
+
 def test_the_sim_prompt_with_state_fits_max_token_len_for_every_bin():
     """pi0.5's "Task: ..., State: <14 bins>;\\nAction: " prompt of either task fits the sim configs'
     max_token_len for every bin value (-1..255, the range discretize_state gives any real state) and for

@@ -24,6 +24,11 @@ def test_transfer_cube_expert_succeeds(make_env, mode):
         ep = experts.run_expert(env, seed)
         assert ep.success, (mode, seed, ep.max_reward)
         assert ep.actions.shape == ep.states.shape == (400, 14)
+        # A real handover, not a bump: at the end the cube is still lifted and the left gripper holds it (in
+        # Hard scenes whose table stood 15 mm too high the left finger knocked it down after touching it).
+        box = env.object_poses()[0]
+        assert box[2] > env.scene.table_dz + 0.1, (mode, seed, box)
+        assert env._contacts.reward(env.data) == 4, (mode, seed)
 
 
 @pytest.mark.parametrize("mode", ["easy", "hard"])

@@ -85,6 +85,14 @@ def _simulate(config, seed: int, noise: float, window_noise: float, path: pathli
     return bool(ep.success)
 
 
+def _revision_hint(staged: dict, settings: dict) -> str:
+    old, new = staged.get("hard_scene_revision"), settings.get("hard_scene_revision")
+    if old is None or new is None or old == new:
+        return ""
+    return (f" (its Hard scenes are revision {old}, the simulator's are {new}: scenes.HARD_SCENE_REVISION says"
+            " what changed; the episodes must be rendered again)")
+
+
 def generate(
     root: str | pathlib.Path,
     tasks: tuple[str, ...] = ("transfer_cube",),
@@ -146,13 +154,17 @@ def generate(
     settings = {"tasks": list(tasks), "mode": mode, "pool": pool, "height": height, "width": width,
                 "cameras": list(cameras), "start_seed": start_seed, "noise": noise, "window_noise": window_noise,
                 "max_steps": max_steps}
+    if mode == "hard":
+        settings["hard_scene_revision"] = scenes.HARD_SCENE_REVISION
     settings_file = staging / "settings.json"
     staged = json.loads(settings_file.read_text()) if settings_file.is_file() else None
     if staged is not None:
         staged.setdefault("window_noise", 0.0)  # staged before window noise existed: there was none
+        if staged.get("mode") == "hard":
+            staged.setdefault("hard_scene_revision", 1)  # staged before revisions were recorded
     if staged is not None and staged != settings:  # checked for a finished dataset too: never reuse other data
-        raise ValueError(f"{staging} was staged with other settings {settings_file.read_text()}, not {settings}; "
-                         f"use another root or delete {out} and the staging folder")
+        raise ValueError(f"{staging} was staged with other settings {settings_file.read_text()}, not {settings}"
+                         f"{_revision_hint(staged, settings)}; use another root or delete {out} and the staging folder")
     if (out / "meta" / "info.json").is_file():
         print(f"dataset already complete at {out}; nothing to do")
         return out

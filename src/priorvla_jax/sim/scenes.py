@@ -79,6 +79,10 @@ LIGHTS: dict[str, tuple[tuple[float, float, tuple[float, float, float]], ...]] =
              (0.95, 0.85, (1.0, 1.0, 1.0))),
 }
 
+# Bumped when Hard scenes change physically, so data rendered from older ones is never reused as current
+# (sim/demos.py records it): 2 = the box table's top at the mesh table's height (it stood 15 mm higher).
+HARD_SCENE_REVISION = 2
+
 # Table slab (gym-aloha's tabletop.stl): top at z = 0, x in [-0.61, 0.61], y in [0.22, 0.98].
 TABLE_HALF = (0.61, 0.381, 0.015)
 TABLE_CENTER_Y = 0.6
@@ -237,6 +241,8 @@ def _apply_hard(spec: mujoco.MjSpec, scene: SceneSample) -> None:
     table.type = mujoco.mjtGeom.mjGEOM_BOX
     table.meshname = ""
     table.size = list(TABLE_HALF)
+    # A box is centred on its frame; the slab's top must stay at the body's z (the mesh's is).
+    table.pos = [0.0, 0.0, -TABLE_HALF[2]]
     table.quat = [1, 0, 0, 0]
     table.material = "hard_table"
     table.rgba = [1, 1, 1, 1]
