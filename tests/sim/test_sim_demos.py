@@ -82,16 +82,22 @@ def test_worker_processes_keep_the_same_seeds_and_episodes(tmp_path):
         demos.generate(tmp_path / "bad", workers=0, **kw)
 
 
-def test_a_finished_dataset_made_with_other_settings_is_not_reused(tmp_path, capsys):
-    """generate() on a complete dataset checks the staged settings first: other noise settings raise (they
-    are other data), and settings staged before window noise existed count as window_noise 0."""
-    import json
-
+def _finished_dataset(tmp_path):
+    """(root, staging): a dataset folder that looks complete (meta/info.json) and its empty staging folder."""
     root = tmp_path / "done"
     (root / "meta").mkdir(parents=True)
     (root / "meta" / "info.json").write_text("{}")
     staging = demos.staging_dir(root)
     staging.mkdir()
+    return root, staging
+
+
+def test_a_finished_dataset_made_with_other_settings_is_not_reused(tmp_path, capsys):
+    """generate() on a complete dataset checks the staged settings first: other noise settings raise (they
+    are other data), and settings staged before window noise existed count as window_noise 0."""
+    import json
+
+    root, staging = _finished_dataset(tmp_path)
     legacy = {"tasks": ["transfer_cube"], "mode": "easy", "pool": "train", "height": 32, "width": 32,
               "cameras": ["cam_high"], "start_seed": 0, "noise": 0.01, "max_steps": 400}
     (staging / "settings.json").write_text(json.dumps(legacy))
@@ -111,11 +117,7 @@ def test_hard_demos_from_an_older_scene_revision_are_not_reused(tmp_path, capsys
 
     from priorvla_jax.sim import scenes
 
-    root = tmp_path / "done"
-    (root / "meta").mkdir(parents=True)
-    (root / "meta" / "info.json").write_text("{}")
-    staging = demos.staging_dir(root)
-    staging.mkdir()
+    root, staging = _finished_dataset(tmp_path)
     current = {"tasks": ["transfer_cube"], "mode": "hard", "pool": "train", "height": 32, "width": 32,
                "cameras": ["cam_high"], "start_seed": 0, "noise": 0.0, "window_noise": 0.0, "max_steps": 400,
                "hard_scene_revision": scenes.HARD_SCENE_REVISION}
