@@ -5,7 +5,10 @@
 
 Three numbers per (task, mode), on the expert's episodes of `seeds` (train-pool appearances in Hard):
 - chunk error: mean |predicted chunk - the expert's next H actions| over queries every 25 steps, beside the
-  error of holding the current joints (an imitating policy is far below it).
+  error of holding the current joints (an imitating policy is far below it). Also per query step and arm
+  (`chunk_error_by_step`, each arm's 7 dims): where along the episode the chunks miss, e.g. the instants an
+  expert switches from one motion to the next (a grasp closing, a lift starting), which only the timing
+  tells apart.
 - t = 0 vision: every episode starts from the same joints, so at t = 0 only the images tell the seeds
   apart. Correlation between the predicted and the expert's per-seed deviations from the across-seed mean
   (steps 40-50 of the chunk). Near 0: the policy does not localise the object; near 1: it does.
@@ -86,13 +89,16 @@ def probe(config: ProbeConfig) -> dict:
     out = {"task": config.task, "mode": config.mode, "seeds": list(config.seeds)}
     with WebsocketClient(config.host, config.port) as client:
         horizon = int(client.get_server_metadata()["action_horizon"])
-        err, hold = [], []
+        err, hold, by_step = [], [], {}
         for ep in episodes:
             for t in range(0, len(ep.actions) - horizon // 2, 25):
                 target = ep.actions[t:t + horizon]
-                err.append(np.abs(_chunk(client, _request(ep, t), len(target), config.samples) - target).mean())
+                diff = np.abs(_chunk(client, _request(ep, t), len(target), config.samples) - target)
+                err.append(diff.mean())
                 hold.append(np.abs(ep.states[t] - target).mean())
+                by_step.setdefault(t, []).append([diff[:, :7].mean(), diff[:, 7:].mean()])  # left arm, right arm
         out["chunk_error"], out["hold_error"] = float(np.mean(err)), float(np.mean(hold))
+        out["chunk_error_by_step"] = {str(t): np.mean(v, axis=0).round(4).tolist() for t, v in by_step.items()}
 
         pred = np.stack([_chunk(client, _request(ep, 0), horizon, config.samples) for ep in episodes])[:, 40:50]
         expert = np.stack([ep.actions[:horizon] for ep in episodes])[:, 40:50]
@@ -133,6 +139,8 @@ def main(config: ProbeConfig) -> None:
     r = probe(config)
     print(f"{r['task']} {r['mode']} ({len(r['seeds'])} seeds):")
     print(f"  chunk error {r['chunk_error']:.4f} rad (holding still: {r['hold_error']:.4f})")
+    print("  chunk error by query step, left / right arm: " + ", ".join(
+        f"{t}: {left:.3f}/{right:.3f}" for t, (left, right) in r["chunk_error_by_step"].items()))
     print(f"  t = 0 vision: correlation of per-seed deviations {r['t0_correlation']:+.2f} (0: blind, 1: localises)")
     print(f"  image swap at t = 25: error to the image's seed {r['swap_error_to_image_seed']:.4f}, "
           f"to the state's seed {r['swap_error_to_state_seed']:.4f}")

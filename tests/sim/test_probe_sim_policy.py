@@ -39,6 +39,8 @@ def test_probe_scores_the_experts_own_chunks_as_perfect_and_holding_still_as_not
     cfg = probe_lib.ProbeConfig(port=expert.port, seeds=SEEDS, size=16, samples=1)
     r = probe_lib.probe(cfg)
     assert r["chunk_error"] < 1e-7 and r["hold_error"] > 0.01
+    assert [int(t) for t in r["chunk_error_by_step"]] == list(range(0, 400 - H // 2, 25))
+    assert max(max(v) for v in r["chunk_error_by_step"].values()) < 1e-7
     assert r["t0_correlation"] > 0.999
     assert r["swap_error_to_state_seed"] < 1e-7 < r["swap_error_to_image_seed"]  # it steers by the state alone
     # Its chunk replays the expert's path exactly: no finger error, so no dependence on the table's height.
@@ -49,3 +51,14 @@ def test_probe_scores_the_experts_own_chunks_as_perfect_and_holding_still_as_not
     r = probe_lib.probe(probe_lib.ProbeConfig(port=hold.port, seeds=SEEDS, size=16, samples=1))
     # From t = 100 the expert's right arm descends onto the cube: a policy that holds still ends centimetres off.
     assert r["path_error_mm"]["right"][2] > 10 and r["chunk_error"] > 0.01
+    # Holding still misses by each arm's own motion over the next H steps, computed here from the episodes.
+    from priorvla_jax.sim import experts
+
+    env = make_env(mode="hard", size=16)
+    episodes = [experts.run_expert(env, s) for s in SEEDS]
+    for t, (left, right) in r["chunk_error_by_step"].items():
+        t = int(t)
+        moved = np.mean([np.abs(ep.actions[t:t + H] - ep.states[t]).reshape(-1, 2, 7).mean(axis=(0, 2)) for ep in episodes], axis=0)
+        np.testing.assert_allclose([left, right], moved, atol=1e-4)
+    # The arms move differently (so the split above is checked, not two copies of one number).
+    assert max(abs(left - right) for left, right in r["chunk_error_by_step"].values()) > 0.03
