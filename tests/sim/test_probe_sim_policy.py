@@ -9,15 +9,19 @@ SEEDS = (5000, 5001)
 H = 50
 
 
-def _expert_lookup(make_env):
-    """{(state, top image) bytes: the expert's next H actions} over the probed episodes (at t = 0 only the
-    image tells the seeds apart)."""
+def _expert_episodes(make_env):
+    """The scripted expert's episodes of SEEDS, as the probe (size 16, Hard) records them."""
     from priorvla_jax.sim import experts
 
     env = make_env(mode="hard", size=16)
+    return [experts.run_expert(env, seed) for seed in SEEDS]
+
+
+def _expert_lookup(episodes):
+    """{(state, top image) bytes: the expert's next H actions} over the probed episodes (at t = 0 only the
+    image tells the seeds apart)."""
     table = {}
-    for seed in SEEDS:
-        ep = experts.run_expert(env, seed)
+    for ep in episodes:
         padded = np.concatenate([ep.actions, np.repeat(ep.actions[-1:], H, 0)])
         for t, state in enumerate(ep.states):
             table.setdefault(_key(state, ep.images["cam_high"][t]), padded[t:t + H])
@@ -34,7 +38,8 @@ def _lookup(table, request):
 
 
 def test_probe_scores_the_experts_own_chunks_as_perfect_and_holding_still_as_not(stub, make_env):
-    table = _expert_lookup(make_env)
+    episodes = _expert_episodes(make_env)
+    table = _expert_lookup(episodes)
     expert = stub(lambda i, r: _lookup(table, r), horizon=H)
     cfg = probe_lib.ProbeConfig(port=expert.port, seeds=SEEDS, size=16, samples=1)
     r = probe_lib.probe(cfg)
@@ -52,10 +57,6 @@ def test_probe_scores_the_experts_own_chunks_as_perfect_and_holding_still_as_not
     # From t = 100 the expert's right arm descends onto the cube: a policy that holds still ends centimetres off.
     assert r["path_error_mm"]["right"][2] > 10 and r["chunk_error"] > 0.01
     # Holding still misses by each arm's own motion over the next H steps, computed here from the episodes.
-    from priorvla_jax.sim import experts
-
-    env = make_env(mode="hard", size=16)
-    episodes = [experts.run_expert(env, s) for s in SEEDS]
     for t, (left, right) in r["chunk_error_by_step"].items():
         t = int(t)
         moved = np.mean([np.abs(ep.actions[t:t + H] - ep.states[t]).reshape(-1, 2, 7).mean(axis=(0, 2)) for ep in episodes], axis=0)
