@@ -197,7 +197,7 @@ def insertion_waypoints(peg_xyz: np.ndarray, socket_xyz: np.ndarray, table_dz: f
     return left, right
 
 
-class _PegAlignment:
+class PegAlignment:
     """Feedback on the peg's line of approach, added to the right gripper's waypoints.
 
     The peg (2 cm square) enters the socket's 3.6 cm square tube with 8 mm of play, and where the gripper
@@ -210,11 +210,12 @@ class _PegAlignment:
 
     GAIN = 0.15  # fraction of the remaining error corrected per step
 
-    def __init__(self, horizon: int):
-        self.start = int(175 * horizon / TIMING_STEPS)
+    def __init__(self, start: int):
+        self.start = start  # the step the meeting phase starts (175 of TIMING_STEPS in the expert's plan)
         self.correction = np.zeros(3)
 
-    def update(self, t: int, data: mujoco.MjData) -> np.ndarray:
+    def update(self, t: int, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """(left, right) offsets on the mocap targets at step t: the right's correction."""
         if t >= self.start:
             peg, socket = data.qpos[16:19], data.qpos[23:30]
             rot = np.zeros(9)
@@ -223,7 +224,7 @@ class _PegAlignment:
             offset = rot.T @ (peg - socket[:3])  # peg centre in the socket's frame; the axis is x
             offset[0] = 0.0
             self.correction -= self.GAIN * (rot @ offset)
-        return self.correction
+        return np.zeros(3), self.correction
 
 
 def weld_satisfied_mocap_poses(model: mujoco.MjModel, data: mujoco.MjData) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -247,6 +248,45 @@ def weld_satisfied_mocap_poses(model: mujoco.MjModel, data: mujoco.MjData) -> li
     return out
 
 
+def ee_model(task: str, scene: scenes.SceneSample) -> mujoco.MjModel:
+    """gym-aloha's mocap (end-effector) variant of `task` in `scene`, with the welds' torque raised."""
+    model = scenes.build_model(task, "ee", scene)
+    model.eq_data[:, 10] = WELD_TORQUE_SCALE
+    return model
+
+
+def nominal_waypoints(task: str, poses: np.ndarray, table_dz: float, horizon: int, start) -> tuple[list, list]:
+    """(left, right) waypoints of `task`'s expert for object poses [n_objects, 7] (as placed, or as they
+    are now) and mocap start poses `start` [(xyz, wxyz)] x 2."""
+    if task == "transfer_cube":
+        return transfer_cube_waypoints(poses[0, :3], table_dz, horizon, start)
+    if task == "transfer_cube_mirrored":
+        return transfer_cube_mirrored_waypoints(poses[0, :3], table_dz, horizon, start)
+    return insertion_waypoints(poses[0, :3], poses[1, :3], table_dz, horizon, start)
+
+
+def track(model: mujoco.MjModel, data: mujoco.MjData, left: list, right: list, steps: range, feedback=None
+          ) -> np.ndarray:
+    """The end-effector pass: drives the mocap bodies along the waypoints for `steps` (feedback, if given,
+    adds per-step offsets: feedback.update(t, data) -> (left [3], right [3])) and returns the joint-space
+    actions [len(steps), 14]: the arm joints reached each step and the commanded grippers."""
+    n_sub = int(round(env_lib.CONTROL_DT / model.opt.timestep))
+    actions = np.zeros((len(steps), 14), np.float32)
+    for i, t in enumerate(steps):
+        (lx, lq, lg), (rx, rq, rg) = interpolate(left, t), interpolate(right, t)
+        if feedback is not None:
+            dl, dr = feedback.update(t, data)
+            lx, rx = lx + dl, rx + dr
+        data.mocap_pos[0], data.mocap_quat[0] = lx, lq
+        data.mocap_pos[1], data.mocap_quat[1] = rx, rq
+        lc, rc = env_lib.unnormalize_gripper(lg), env_lib.unnormalize_gripper(rg)
+        data.ctrl[:] = [lc, -lc, rc, -rc]
+        mujoco.mj_step(model, data, nstep=n_sub)
+        # The joints reached this step become the joint command; grippers are the commanded ones.
+        actions[i] = np.concatenate([data.qpos[:6], [lg], data.qpos[8:14], [rg]])
+    return actions
+
+
 def plan(task: str, seed: int, scene: scenes.SceneSample, horizon: int = env_lib.MAX_STEPS) -> np.ndarray:
     """Joint-space action trajectory [horizon, 14] for episode `seed` of `task` in `scene`.
 
@@ -254,8 +294,7 @@ def plan(task: str, seed: int, scene: scenes.SceneSample, horizon: int = env_lib
     height and distractors.
     """
     seed = env_lib.check_seed(seed)
-    model = scenes.build_model(task, "ee", scene)
-    model.eq_data[:, 10] = WELD_TORQUE_SCALE
+    model = ee_model(task, scene)
     data = mujoco.MjData(model)
     poses = env_lib.place_objects(env_lib.sample_object_poses(task, seed), scene.table_dz)
     data.qpos[:16] = env_lib.START_ARM_POSE
@@ -266,27 +305,9 @@ def plan(task: str, seed: int, scene: scenes.SceneSample, horizon: int = env_lib
     start = weld_satisfied_mocap_poses(model, data)
     for i, (xyz, quat) in enumerate(start):
         data.mocap_pos[i], data.mocap_quat[i] = xyz, quat
-    if task == "transfer_cube":
-        left, right = transfer_cube_waypoints(poses[0, :3], scene.table_dz, horizon, start)
-    elif task == "transfer_cube_mirrored":
-        left, right = transfer_cube_mirrored_waypoints(poses[0, :3], scene.table_dz, horizon, start)
-    else:
-        left, right = insertion_waypoints(poses[0, :3], poses[1, :3], scene.table_dz, horizon, start)
-    n_sub = int(round(env_lib.CONTROL_DT / model.opt.timestep))
-    actions = np.zeros((horizon, 14), np.float32)
-    align = _PegAlignment(horizon) if task == "insertion" else None
-    for t in range(horizon):
-        (lx, lq, lg), (rx, rq, rg) = interpolate(left, t), interpolate(right, t)
-        if align is not None:
-            rx = rx + align.update(t, data)
-        data.mocap_pos[0], data.mocap_quat[0] = lx, lq
-        data.mocap_pos[1], data.mocap_quat[1] = rx, rq
-        lc, rc = env_lib.unnormalize_gripper(lg), env_lib.unnormalize_gripper(rg)
-        data.ctrl[:] = [lc, -lc, rc, -rc]
-        mujoco.mj_step(model, data, nstep=n_sub)
-        # The joints reached this step become the joint command; grippers are the commanded ones.
-        actions[t] = np.concatenate([data.qpos[:6], [lg], data.qpos[8:14], [rg]])
-    return actions
+    left, right = nominal_waypoints(task, poses, scene.table_dz, horizon, start)
+    align = PegAlignment(int(175 * horizon / TIMING_STEPS)) if task == "insertion" else None
+    return track(model, data, left, right, range(horizon), align)
 
 
 @dataclasses.dataclass
