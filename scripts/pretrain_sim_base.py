@@ -13,6 +13,8 @@
 
     python scripts/pretrain_sim_base.py [--episodes-per-task 100] [--steps 20000]
     python scripts/pretrain_sim_base.py --export-only     # export the last checkpoint of a run in progress
+    python scripts/pretrain_sim_base.py --init-from pretrained/pi05_sim_base --dataset-root data/aloha_sim_takeover \
+        --exp-name takeover --steps 6000 --peak-lr 2e-4   # a new phase on an existing dataset (expert takeovers)
 
 Evaluate the export with serve_policy.py + scripts/evaluate.py (docs/sim.md gives the commands).
 """
@@ -36,6 +38,28 @@ MAX_EXPORT_BYTES = 25 * 2**20
 def vision_dir(exp: pathlib.Path) -> pathlib.Path:
     """The vision stage's cache, beside the run folder (the trainer replaces a run folder with no step in it)."""
     return exp.parent / f"{exp.name}.vision_stage"
+
+
+def continued_file(exp: pathlib.Path) -> pathlib.Path:
+    """Where a run started with --init-from records its init (beside the run folder, as the vision stage)."""
+    return exp.parent / f"{exp.name}.init_from.json"
+
+
+def data_record(root: pathlib.Path, info: dict, image_size: tuple[int, int]) -> dict:
+    """made.json's data: the demos' settings and seeds, or for a takeover dataset its settings and per task
+    and switch step how many takeovers were kept."""
+    from priorvla_jax.sim import demos, scenes, takeover_demos
+
+    settings = json.loads((demos.staging_dir(root) / "settings.json").read_text())
+    out = {"root": str(root), "episodes": info["total_episodes"], "frames": info["total_frames"],
+           "image_size": list(image_size)}
+    if "checkpoint" in settings:  # sim/takeover_demos.py
+        return {**out, "takeover": settings, "takeovers_kept": takeover_demos.kept_summary(root)}
+    seeds = {task: demos.staged_seeds(root, task) for task in scenes.BASE_TASKS}
+    return {**out, "mode": "hard", "pool": "train", "seeds_tried": {t: [s[0], s[-1]] for t, s in seeds.items() if s},
+            "episode_steps": settings["max_steps"], "noise": settings["noise"],
+            "window_noise": settings.get("window_noise", 0.0),
+            "hard_scene_revision": settings.get("hard_scene_revision", 1)}
 
 
 def initial_params(config, exp: pathlib.Path, vision: VisionStageConfig, workers: int) -> dict:
@@ -136,6 +160,9 @@ def main(
     weights: Literal["ema", "live"] = "ema",
     demo_noise: float | None = None,
     window_noise: float | None = None,
+    init_from: str | None = None,
+    peak_lr: float | None = None,
+    warmup_steps: int | None = None,
 ) -> pathlib.Path:
     """Pretrains the simulated pi0.5 base: Hard train-pool demos, the vision stage, training, export.
 
@@ -155,6 +182,12 @@ def main(
             weights, for probing a run in progress while the EMA still lags; never shipped).
         demo_noise: the demos' arm-joint noise (rad; default: config SIM_DEMO_NOISE).
         window_noise: the demos' noise in the free-motion windows (rad; default: config SIM_DEMO_WINDOW_NOISE).
+        init_from: start the run from these weights (a folder holding params/: an export, or a run's step
+            folder) on the dataset already at dataset_root (e.g. demos + expert takeovers written by
+            scripts/generate_takeover_demos.py): no demos are generated and no vision stage runs; the norm
+            stats are the init's (its assets/) unless assets_dir holds some; the cosine spans `steps`.
+        peak_lr: the schedule's peak learning rate (default: the config's).
+        warmup_steps: the schedule's warm-up (default: the config's).
     """
     from priorvla_jax.data.compute_norm_stats import compute_norm_stats
     from priorvla_jax.data.lerobot_source import DatasetSpec
@@ -171,11 +204,47 @@ def main(
                                  assets_dir=assets_dir or config.data.assets_dir),
         **({"num_train_steps": steps} if steps is not None else {}),
     )
+    if init_from is not None:
+        init = pathlib.Path(init_from)
+        if not (init / "params").is_dir():
+            raise FileNotFoundError(f"--init-from {init}: no params/ there (an export of this script, or a run's "
+                                    f"step folder under {checkpoint_dir})")
+        if not (root / "meta" / "info.json").is_file():
+            raise FileNotFoundError(f"--init-from trains on an existing dataset, and there is none at {root} "
+                                    f"(write one with scripts/generate_takeover_demos.py or generate_demos.py)")
+        config = dataclasses.replace(
+            config, weights=dataclasses.replace(config.weights, source="checkpoint", path=str(init / "params")),
+            optimizer=dataclasses.replace(config.optimizer, decay_steps=config.num_train_steps))
+    schedule = {k: v for k, v in (("peak_lr", peak_lr), ("warmup_steps", warmup_steps)) if v is not None}
+    config = dataclasses.replace(config, optimizer=dataclasses.replace(config.optimizer, **schedule))
     out_dir = pathlib.Path(out or config_lib.SIM_BASE_DIR)
     t0 = time.perf_counter()
     h, w = config_lib.SIM_DEMO_SIZE
     exp = experiment_dir(config.checkpoint_dir, config.name, exp_name)
-    if not export_only:
+    if not export_only and init_from is not None:
+        print(f"[1/5] dataset given: {root}")
+        stats = config.data.norm_stats_file()
+        if not stats.is_file():
+            given = init / "assets" / config.data.resolved_asset_id() / "norm_stats.json"
+            if not given.is_file():
+                raise FileNotFoundError(f"no norm stats at {stats} nor with the init weights at {given}: the "
+                                        f"weights were trained with some; pass --assets-dir with them")
+            print(f"[2/5] norm stats of the init weights: {given} -> {stats}")
+            stats.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(given, stats)
+        else:
+            print(f"[2/5] norm stats found at {stats}")
+        resume = bool(saved_steps(exp))
+        if not resume:
+            made_init = init / "made.json"
+            exp.parent.mkdir(parents=True, exist_ok=True)
+            continued_file(exp).write_text(json.dumps(
+                {"init_from": str(init.resolve()), "made": json.loads(made_init.read_text()) if made_init.is_file()
+                 else None}, indent=1) + "\n")
+        print(f"[3/5] no vision stage: continuing from {init}")
+        print(f"[4/5] training {config.name} for {config.num_train_steps} steps -> {exp}")
+        train(config, resume=resume)
+    elif not export_only:
         print(f"[1/5] Hard train-pool demos, {episodes_per_task} per task -> {root}")
         demos.generate(root, tasks=scenes.BASE_TASKS, mode="hard", pool="train", num_episodes=episodes_per_task,
                        start_seed=0, height=h, width=w,
@@ -201,17 +270,13 @@ def main(
     metrics = [json.loads(line) for line in (exp / "metrics.jsonl").read_text().splitlines() if line.strip()]
     metrics = [m for m in metrics if m["step"] <= last]
     info = json.loads((root / "meta" / "info.json").read_text())
-    seeds = {task: demos.staged_seeds(root, task) for task in scenes.BASE_TASKS}
-    demo_settings = json.loads((demos.staging_dir(root) / "settings.json").read_text())
     made = {
         "config": config.name,
         "model": dataclasses.asdict(config.base),
-        "recipe": "pi0.5 from random init, full training (scripts/pretrain_sim_base.py)",
-        "data": {"root": str(root), "mode": "hard", "pool": "train", "episodes": info["total_episodes"],
-                 "frames": info["total_frames"], "seeds_tried": {t: [s[0], s[-1]] for t, s in seeds.items() if s},
-                 "image_size": [h, w], "episode_steps": demo_settings["max_steps"], "noise": demo_settings["noise"],
-                 "window_noise": demo_settings.get("window_noise", 0.0),
-                 "hard_scene_revision": demo_settings.get("hard_scene_revision", 1)},
+        "recipe": ("pi0.5 continued from other weights (scripts/pretrain_sim_base.py --init-from; see continued_from)"
+                   if continued_file(exp).is_file() else
+                   "pi0.5 from random init, full training (scripts/pretrain_sim_base.py)"),
+        "data": data_record(root, info, (h, w)),
         "discrete_state_input": config.data.discrete_state_input,
         "hardware": hardware(),
         "num_train_steps": config.num_train_steps,
@@ -230,6 +295,8 @@ def main(
         made["vision_stage"] = json.loads((vision_dir(exp) / "stage.json").read_text())
     if (exp / "history.json").is_file():
         made["history"] = json.loads((exp / "history.json").read_text())
+    if continued_file(exp).is_file():
+        made["continued_from"] = json.loads(continued_file(exp).read_text())
     print(f"[5/5] exporting step {last} -> {out_dir}")
     live = None
     if weights == "live":

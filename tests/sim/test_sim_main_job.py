@@ -74,6 +74,28 @@ def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
         np.testing.assert_array_equal(params[k], exported[k])
         np.testing.assert_array_equal(params[priorvla._as_adaptation_path(k)], exported[k])
     assert params["PaliGemma/llm/embedder/input_embedding"].shape == exported["PaliGemma/llm/embedder/input_embedding"].shape
+    # --init-from: a new run from the export's weights on an existing dataset, with the export's norm stats;
+    # the frozen SigLIP is the export's exactly (a random init would not be), the trained weights two steps away.
+    import pytest
+
+    with pytest.raises(FileNotFoundError, match="no params/ there"):
+        pretrain_sim_base.main(init_from=str(tmp_path / "nowhere"), dataset_root=str(tmp_path / "demos"))
+    with pytest.raises(FileNotFoundError, match="existing dataset"):
+        pretrain_sim_base.main(init_from=str(out), dataset_root=str(tmp_path / "no_data"))
+    cont = pretrain_sim_base.main(
+        init_from=str(out), steps=2, peak_lr=1e-4, warmup_steps=1, exp_name="phase2", dataset_root=str(tmp_path / "demos"),
+        out=str(tmp_path / "phase2"), checkpoint_dir=str(tmp_path / "ckpt"), assets_dir=str(tmp_path / "assets2"))
+    assert (tmp_path / "assets2" / "trossen" / "norm_stats.json").read_bytes() == \
+        (out / "assets" / "trossen" / "norm_stats.json").read_bytes()
+    made2 = json.loads((cont / "made.json").read_text())
+    assert made2["continued_from"]["init_from"] == str(out.resolve()) and made2["continued_from"]["made"]["steps"] == 2
+    assert made2["recipe"].startswith("pi0.5 continued") and made2["steps"] == 2
+    assert made2["optimizer"]["peak_lr"] == 1e-4 and made2["optimizer"]["decay_steps"] == 2
+    second = tree_paths.flatten(params_io.restore_params(cont / "params"))
+    for k in (k for k in second if k.startswith("PaliGemma/img/")):
+        np.testing.assert_array_equal(second[k], exported[k])
+    moved = [k for k in second if not k.startswith("PaliGemma/img/") and not np.array_equal(second[k], exported[k])]
+    assert moved and max(np.abs(second[k] - exported[k]).max() for k in moved) < 1e-2
 
 
 def test_main_job_generates_easy_demos_adapts_the_shipped_base_and_prints_both_commands(tmp_path, capsys):

@@ -43,6 +43,18 @@ def run_seed(env, infer, seed: int, switches: tuple[int, ...], k: int, temporal_
     return record
 
 
+def kept_summary(root: str | pathlib.Path) -> dict:
+    """{task: {switch step: [kept, tried]}} over the seeds staged for the dataset at root."""
+    out: dict = {}
+    for f in sorted(demos.staging_dir(pathlib.Path(root)).glob("*_seed_*.json")):
+        rec = json.loads(f.read_text())
+        for step, r in rec["takeovers"].items():
+            cell = out.setdefault(rec["task"], {}).setdefault(step, [0, 0])
+            cell[0] += int(r["success"])
+            cell[1] += 1
+    return {task: dict(sorted(cells.items(), key=lambda kv: int(kv[0]))) for task, cells in out.items()}
+
+
 def generate(
     root: str | pathlib.Path,
     checkpoint: str,
