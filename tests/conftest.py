@@ -15,6 +15,27 @@ REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 jax.config.update("jax_default_matmul_precision", "highest")
 
 
+def _session_compilation_cache() -> None:
+    """One XLA compilation cache for the test session, empty at its start: many tests build fresh jitted
+    closures of the same tiny programs (train steps, samplers), and XLA compiles each only once (the same
+    executables, so the same numbers; tests/training/test_training_loop.py: 317 s -> 135 s). Every run
+    still compiles everything at least once; JAX_COMPILATION_CACHE_DIR, if set, is used instead."""
+    import atexit
+    import shutil
+    import tempfile
+
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    cache = tempfile.mkdtemp(prefix="priorvla_test_xla_cache_")
+    atexit.register(shutil.rmtree, cache, ignore_errors=True)
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+_session_compilation_cache()
+
+
 def _existing_dir(env: str, default: pathlib.Path, what: str) -> pathlib.Path:
     path = pathlib.Path(os.environ.get(env, default)).expanduser()
     if not path.is_absolute():
