@@ -270,6 +270,10 @@ def main(
     metrics = [json.loads(line) for line in (exp / "metrics.jsonl").read_text().splitlines() if line.strip()]
     metrics = [m for m in metrics if m["step"] <= last]
     info = json.loads((root / "meta" / "info.json").read_text())
+    # The schedule and batching as the run itself recorded them (an --export-only call does not repeat a
+    # phase's --steps / --peak-lr), else this call's config.
+    run = (json.loads((exp / "config.json").read_text()) if (exp / "config.json").is_file() else
+           json.loads(json.dumps(dataclasses.asdict(config))))
     made = {
         "config": config.name,
         "model": dataclasses.asdict(config.base),
@@ -279,15 +283,15 @@ def main(
         "data": data_record(root, info, (h, w)),
         "discrete_state_input": config.data.discrete_state_input,
         "hardware": hardware(),
-        "num_train_steps": config.num_train_steps,
+        "num_train_steps": run["num_train_steps"],
         "steps": last,
-        "batch_size": config.loader.global_batch_size,
-        "optimizer": dataclasses.asdict(config.optimizer),
-        "ema_decay": config.ema_decay,
+        "batch_size": run["loader"]["global_batch_size"],
+        "optimizer": run["optimizer"],
+        "ema_decay": run["ema_decay"],
         "final_loss": metrics[-1].get("loss") if metrics else None,
         "params": f"{'EMA' if weights == 'ema' else 'live (not EMA)'} weights, float32",
-        "augmentation": {"augment": config.loader.augment, "geometric": config.loader.augment_geometric},
-        "sampling": {"early_frames": config.loader.early_frames, "early_frame_repeat": config.loader.early_frame_repeat},
+        "augmentation": {"augment": run["loader"]["augment"], "geometric": run["loader"]["augment_geometric"]},
+        "sampling": {"early_frames": run["loader"]["early_frames"], "early_frame_repeat": run["loader"]["early_frame_repeat"]},
     }
     # A run continued from another (scripts/upsample_run.py, or a recipe change mid-run) records its earlier
     # phases in history.json: the export carries them, so the base's made.json tells the whole story.
