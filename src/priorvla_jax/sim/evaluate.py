@@ -169,6 +169,17 @@ def ensembled(chunks: list[tuple[int, np.ndarray]], t: int, k: int, m: float) ->
     return np.stack(out)
 
 
+def to_execute(actions: np.ndarray, chunks: list[tuple[int, np.ndarray]], t: int, k: int,
+               temporal_ensemble: float | None) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
+    """The k actions [k, 14] to execute from step t after a query returned `actions` [H, 14], and the chunks
+    still covering a step to come (query step, actions; oldest first) with this one appended: the chunk's
+    own first k, or with temporal_ensemble m, ensembled(...) over the chunks that cover each step."""
+    if temporal_ensemble is None:
+        return actions[:k], chunks
+    chunks = [(q, a) for q, a in chunks if t - q < len(a)] + [(t, actions)]
+    return ensembled(chunks, t, k, temporal_ensemble), chunks
+
+
 def run_episode(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], task: str, mode: str, seed: int,
                 k: int, video_camera: str | None = None, video_size: tuple[int, int] | None = None,
                 temporal_ensemble: float | None = None) -> tuple[dict, list[np.ndarray]]:
@@ -186,12 +197,7 @@ def run_episode(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], task: s
         except Exception as err:  # ServerError (text frame), closed connection, ...
             raise EvaluationError(f"episode {name}: query {queries + 1} failed: {err}") from err
         queries += 1
-        actions = check_actions(reply, k, name)
-        if temporal_ensemble is None:
-            actions = actions[:k]
-        else:
-            chunks = [(q, a) for q, a in chunks if env.t - q < len(a)] + [(env.t, actions)]
-            actions = ensembled(chunks, env.t, k, temporal_ensemble)
+        actions, chunks = to_execute(check_actions(reply, k, name), chunks, env.t, k, temporal_ensemble)
         for action in actions:
             result = env.step(action)
             obs = result.observation

@@ -233,7 +233,7 @@ def drive(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], seed: int, sw
     """Runs the policy from reset(seed) (query, execute k actions of each chunk or ensembled, as
     evaluate.run_episode) and snapshots the env at each of `switches` (sorted steps) it reaches before the
     episode ends. A switch at 0 is the reset state."""
-    from priorvla_jax.sim.evaluate import ensembled
+    from priorvla_jax.sim.evaluate import check_actions, to_execute
 
     obs = env.reset(seed)
     grippers = (0.0, 0.0)  # experts start closed: the start pose's fingers
@@ -244,12 +244,8 @@ def drive(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], seed: int, sw
         if env.t == todo[0]:
             snaps[todo.pop(0)] = snapshot(env, grippers, obs)
             continue
-        actions = np.asarray(infer(obs)["actions"], np.float64)
-        if temporal_ensemble is None:
-            actions = actions[:k]
-        else:
-            chunks = [(q, a) for q, a in chunks if env.t - q < len(a)] + [(env.t, actions)]
-            actions = ensembled(chunks, env.t, k, temporal_ensemble)
+        reply = check_actions(infer(obs), k, f"{env.config.task} seed {seed}")
+        actions, chunks = to_execute(reply, chunks, env.t, k, temporal_ensemble)
         for action in actions:
             result = env.step(action)
             obs, grippers = result.observation, (float(action[6]), float(action[13]))
