@@ -270,10 +270,9 @@ def main(
     metrics = [json.loads(line) for line in (exp / "metrics.jsonl").read_text().splitlines() if line.strip()]
     metrics = [m for m in metrics if m["step"] <= last]
     info = json.loads((root / "meta" / "info.json").read_text())
-    # The schedule and batching as the run itself recorded them (an --export-only call does not repeat a
-    # phase's --steps / --peak-lr), else this call's config.
-    run = (json.loads((exp / "config.json").read_text()) if (exp / "config.json").is_file() else
-           json.loads(json.dumps(dataclasses.asdict(config))))
+    # The schedule and batching as the run itself recorded them (the trainer writes config.json; an
+    # --export-only call does not repeat a phase's --steps / --peak-lr).
+    run = json.loads((exp / "config.json").read_text())
     made = {
         "config": config.name,
         "model": dataclasses.asdict(config.base),

@@ -211,8 +211,13 @@ class PegAlignment:
     GAIN = 0.15  # fraction of the remaining error corrected per step
 
     def __init__(self, start: int):
-        self.start = start  # the step the meeting phase starts (175 of TIMING_STEPS in the expert's plan)
+        self.start = start  # the step the meeting phase starts (start_step in the expert's plan)
         self.correction = np.zeros(3)
+
+    @staticmethod
+    def start_step(horizon: int) -> int:
+        """The meeting phase's start in the expert's plan: 175 of TIMING_STEPS."""
+        return int(175 * horizon / TIMING_STEPS)
 
     def update(self, t: int, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) offsets on the mocap targets at step t: the right's correction."""
@@ -225,6 +230,15 @@ class PegAlignment:
             offset[0] = 0.0
             self.correction -= self.GAIN * (rot @ offset)
         return np.zeros(3), self.correction
+
+
+def start_mocap(model: mujoco.MjModel, data: mujoco.MjData) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Puts the mocap bodies where the welds hold the grippers as they are (after mj_forward); returns
+    those poses [(xyz, wxyz)] x 2, the start of the waypoints."""
+    start = weld_satisfied_mocap_poses(model, data)
+    for i, (xyz, quat) in enumerate(start):
+        data.mocap_pos[i], data.mocap_quat[i] = xyz, quat
+    return start
 
 
 def weld_satisfied_mocap_poses(model: mujoco.MjModel, data: mujoco.MjData) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -302,11 +316,9 @@ def plan(task: str, seed: int, scene: scenes.SceneSample, horizon: int = env_lib
     closed = env_lib.GRIPPER_POSITION_RANGE[0]
     data.ctrl[:] = [closed, -closed, closed, -closed]
     mujoco.mj_forward(model, data)
-    start = weld_satisfied_mocap_poses(model, data)
-    for i, (xyz, quat) in enumerate(start):
-        data.mocap_pos[i], data.mocap_quat[i] = xyz, quat
+    start = start_mocap(model, data)
     left, right = nominal_waypoints(task, poses, scene.table_dz, horizon, start)
-    align = PegAlignment(int(175 * horizon / TIMING_STEPS)) if task == "insertion" else None
+    align = PegAlignment(PegAlignment.start_step(horizon)) if task == "insertion" else None
     return track(model, data, left, right, range(horizon), align)
 
 

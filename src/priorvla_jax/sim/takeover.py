@@ -156,14 +156,14 @@ def takeover_plan(task: str, t0: int, start: list, grippers: tuple[float, float]
     target_poses = objects.copy()
     target_poses[:, 2] = placed[:, 2]
     nominal = experts.nominal_waypoints(task, target_poses, table_dz, horizon, start)
-    # held[arm, obj]: whether the arm holds the object (only the pairs of the task's picks are looked at).
-    held = {(arm, o): holds(task, arm, grippers[arm], openings[arm], fingers[arm], objects[o, :3])
+    # held[arm]: whether the arm holds the object it takes.
+    held = {arm: holds(task, arm, grippers[arm], openings[arm], fingers[arm], objects[o, :3])
             for arm, o in PICKS[task].items()}
     plans, delays = [], []
     for arm in (0, 1):
         o = PICKS[task][arm]
-        target, close_here = choose_target(task, arm, nominal[arm], t0, start[arm][0], held[(arm, o)],
-                                           any(h for (_, obj), h in held.items() if obj == o))
+        target, close_here = choose_target(task, arm, nominal[arm], t0, start[arm][0], held[arm],
+                                           any(held[a] for a, other in PICKS[task].items() if other == o))
         head, delay = resume_arm(nominal[arm], t0, *start[arm], grippers[arm], target, close_here)
         plans.append((head, target))
         delays.append(delay)
@@ -171,15 +171,14 @@ def takeover_plan(task: str, t0: int, start: list, grippers: tuple[float, float]
     out = []
     for arm, ((head, target), own) in enumerate(zip(plans, delays)):
         wait = delay - own  # this arm waits where it is, so both arms' later waypoints shift alike
-        head = [head[0]] + ([experts._wp(t0 + wait, head[0].xyz, head[0].quat, head[0].gripper)] if wait else []) + \
-               [_delayed(w, wait) for w in head[1:]]
+        head = [head[0]] + ([_delayed(head[0], wait)] if wait else []) + [_delayed(w, wait) for w in head[1:]]
         out.append(head + [_delayed(w, delay) for w in nominal[arm][target + 1:]])
     left, right = out
     if task == "transfer_cube":
         # The right gripper at the meeting point (its waypoint 5) until the left starts closing (its 2).
         feedback = CubeHandover(max(t0, nominal[1][5].t + delay), nominal[0][2].t + delay, table_dz)
     else:
-        feedback = experts.PegAlignment(int(175 * horizon / experts.TIMING_STEPS) + delay)
+        feedback = experts.PegAlignment(experts.PegAlignment.start_step(horizon) + delay)
     return left, right, feedback
 
 
@@ -193,9 +192,7 @@ def finish(env: env_lib.AlohaSimEnv, grippers: tuple[float, float]) -> np.ndarra
     data.qpos[:], data.qvel[:] = env.data.qpos, env.data.qvel
     data.ctrl[:] = env.data.ctrl[[6, 7, 14, 15]]
     mujoco.mj_forward(model, data)
-    start = experts.weld_satisfied_mocap_poses(model, data)
-    for i, (xyz, quat) in enumerate(start):
-        data.mocap_pos[i], data.mocap_quat[i] = xyz, quat
+    start = experts.start_mocap(model, data)
     state = env.state()
     placed = env_lib.place_objects(env_lib.sample_object_poses(task, env.seed), env.scene.table_dz)
     left, right, feedback = takeover_plan(task, t0, start, grippers, (float(state[6]), float(state[13])),
