@@ -5,6 +5,12 @@ Start a policy server (ours or any speaking openpi's websocket protocol), then e
     python scripts/evaluate.py --host 127.0.0.1 --port 8000 --out-dir eval/priorvla --execute-steps 15 \
         --seeds 10000 10001 10002 --save-videos
 
+or evaluate a checkpoint in this process, no server (e.g. the base on train-pool validation seeds):
+
+    python scripts/evaluate.py --checkpoint pretrained/pi05_sim_base --policy-config pi05_sim_base \
+        --out-dir eval/val_base --tasks transfer_cube --modes hard --hard-pool train --seeds 5000 5001 5002 \
+        --execute-steps 10 --temporal-ensemble 0.01 --height 112 --width 112
+
 Resumable: rerun the same command and finished episodes are skipped. See docs/sim.md.
 """
 

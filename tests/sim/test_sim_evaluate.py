@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import pathlib
 
 import numpy as np
 from PIL import Image
@@ -253,3 +254,28 @@ def test_temporal_ensemble_averages_the_chunks_covering_each_step(k, m):
     ev.run_episode(env, infer, "transfer_cube", "easy", 0, k)
     want = [100 * q + j for q in range(len(queries)) for j in range(k)][:steps]
     np.testing.assert_array_equal([a[0] for a in env.executed], want)
+
+
+def test_checkpoint_is_evaluated_in_process_and_pinned(tmp_path):
+    """`checkpoint` runs the policy in this process (no server at host:port): the episodes run, results name
+    the checkpoint, and the same folder refuses another checkpoint's episodes."""
+    import shutil
+
+    from priorvla_jax.training import config as config_lib
+
+    base = pathlib.Path(__file__).parents[2] / config_lib.SIM_BASE_DIR
+    config = ev.EvalConfig(port=1, out_dir=str(tmp_path / "out"), tasks=("transfer_cube",), modes=("hard",),
+                           hard_pool="train", seeds=(5000,), execute_steps=10, max_steps=20, height=112,
+                           width=112, checkpoint=str(base))
+    results = ev.evaluate(config, log=lambda _: None)
+    (episode,) = results["episodes"]
+    assert episode["steps"] == 20 and episode["queries"] == 2 and episode["seed"] == 5000
+    assert results["server_metadata"]["checkpoint"] == str(base.resolve())
+    assert results["settings"]["checkpoint"] == str(base.resolve())
+
+    other = tmp_path / "copy"
+    shutil.copytree(base, other)
+    with pytest.raises(ValueError, match="other settings"):
+        ev.evaluate(dataclasses_replace(config, checkpoint=str(other)), log=lambda _: None)
+    with pytest.raises(FileNotFoundError, match="no params/ in"):
+        dataclasses_replace(config, checkpoint=str(tmp_path))

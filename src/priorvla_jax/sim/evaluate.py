@@ -71,6 +71,10 @@ class EvalConfig:
         video_camera: the camera recorded in the videos (any of the three, sent to the policy or not).
         video_size: (height, width) the videos are rendered at, apart from the policy's images (None: theirs).
         connect_timeout: seconds to wait for the server to accept connections.
+        checkpoint: evaluate the policy at this folder (params/ and assets/: an export or a training step
+            folder) in this process instead of a server; host and port are then unused.
+        policy_config: the config the checkpoint was trained with (with `checkpoint`).
+        num_denoise_steps: Euler steps of the flow-matching sampler (with `checkpoint`; the server's default).
     """
 
     host: str = "127.0.0.1"
@@ -92,6 +96,9 @@ class EvalConfig:
     video_camera: str = "cam_high"
     video_size: tuple[int, int] | None = (240, 320)
     connect_timeout: float = 300.0
+    checkpoint: str | None = None
+    policy_config: str = "pi05_sim_base"
+    num_denoise_steps: int = 10
 
     def __post_init__(self):
         bad_tasks = [t for t in self.tasks if t not in scenes.TASKS]
@@ -113,6 +120,9 @@ class EvalConfig:
                              " (set video_size to render it apart)")
         if self.video_camera not in env_lib.CAMERAS:
             raise ValueError(f"EvalConfig.video_camera {self.video_camera!r} is not a camera: {list(env_lib.CAMERAS)}")
+        if self.checkpoint is not None and not (pathlib.Path(self.checkpoint) / "params").is_dir():
+            raise FileNotFoundError(f"EvalConfig.checkpoint: no params/ in {self.checkpoint} (expected an export of "
+                                    "scripts/pretrain_sim_base.py or a training checkpoint's step folder)")
         self.sim_config("easy", self.tasks[0])  # validates cameras, image size, max_steps, pool
 
     def sim_config(self, mode: str, task: str) -> env_lib.SimConfig:
@@ -123,6 +133,9 @@ class EvalConfig:
     def settings(self) -> dict[str, Any]:
         """What defines an episode's outcome (besides the policy); must match on resume."""
         ensemble = {} if self.temporal_ensemble is None else {"temporal_ensemble": self.temporal_ensemble}
+        if self.checkpoint is not None:  # the policy too, when it is known: a rerun may not mix two
+            ensemble["checkpoint"] = str(pathlib.Path(self.checkpoint).resolve())
+            ensemble["policy_config"], ensemble["num_denoise_steps"] = self.policy_config, self.num_denoise_steps
         return {"execute_steps": self.execute_steps, **ensemble, "max_steps": self.max_steps, "height": self.height,
                 "width": self.width, "cameras": list(self.cameras), "hard_pool": self.hard_pool, "prompt": self.prompt}
 
@@ -242,7 +255,8 @@ def evaluate(
     """Runs every episode not yet in `out_dir`, then writes results.json and the plot. Returns the results.
 
     infer: query a policy in this process (e.g. `Policy.infer`, with its `metadata`) instead of the server
-    at `host`/`port`; the requests and replies are the same dicts the websocket carries.
+    at `host`/`port`; the requests and replies are the same dicts the websocket carries. Without it,
+    `config.checkpoint` (if set) is loaded as such a policy.
     """
     out_dir = pathlib.Path(config.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -254,6 +268,12 @@ def evaluate(
         log(f"warning: {why}; no videos will be written")
         video_camera = None
     log(f"{len(config.episodes()) - len(pending)} episodes already done, {len(pending)} to run")
+    if pending and infer is None and config.checkpoint is not None:
+        from priorvla_jax.serving.policy import Policy
+
+        policy = Policy.from_checkpoint(config.policy_config, config.checkpoint, param_dtype="float32",
+                                        num_steps=config.num_denoise_steps)
+        infer, metadata = policy.infer, {**policy.metadata, "checkpoint": str(pathlib.Path(config.checkpoint).resolve())}
     if pending and infer is not None:
         _run_pending(config, infer, pending, records, out_dir, video_camera, log)
     elif pending:
