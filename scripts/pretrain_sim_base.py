@@ -168,7 +168,7 @@ def main(
 
     Args:
         episodes_per_task: successful Hard train-pool demos per task.
-        steps: training steps (default: the config's).
+        steps: training steps, the cosine decaying over them (default: the config's).
         export_only: skip demos and training; export the last checkpoint of the run (e.g. while it trains).
         demo_workers: simulator processes for the demos.
         dataset_root: where the demos go (default: the config's, data/aloha_sim_hard_train).
@@ -204,6 +204,8 @@ def main(
                                  assets_dir=assets_dir or config.data.assets_dir),
         **({"num_train_steps": steps} if steps is not None else {}),
     )
+    if steps is not None:  # a run's cosine ends where it does (a shorter run is annealed, not cut off)
+        config = dataclasses.replace(config, optimizer=dataclasses.replace(config.optimizer, decay_steps=steps))
     if init_from is not None:
         init = pathlib.Path(init_from)
         if not (init / "params").is_dir():
@@ -217,6 +219,9 @@ def main(
             optimizer=dataclasses.replace(config.optimizer, decay_steps=config.num_train_steps))
     schedule = {k: v for k, v in (("peak_lr", peak_lr), ("warmup_steps", warmup_steps)) if v is not None}
     config = dataclasses.replace(config, optimizer=dataclasses.replace(config.optimizer, **schedule))
+    if config.optimizer.warmup_steps >= config.optimizer.decay_steps:
+        raise ValueError(f"the warm-up ({config.optimizer.warmup_steps} steps) must end before the cosine does "
+                         f"({config.optimizer.decay_steps}, = --steps): pass a smaller --warmup-steps")
     out_dir = pathlib.Path(out or config_lib.SIM_BASE_DIR)
     t0 = time.perf_counter()
     h, w = config_lib.SIM_DEMO_SIZE

@@ -6,6 +6,7 @@ import json
 
 import ml_dtypes
 import numpy as np
+import pytest
 
 
 def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
@@ -16,8 +17,10 @@ def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
     from scripts import pretrain_sim_base
 
     vision = VisionStageConfig(scenes_per_task=2, views_per_scene=2, steps=2, batch_size=4)
+    with pytest.raises(ValueError, match="warm-up .500 steps. must end before the cosine"):
+        pretrain_sim_base.main(steps=2, dataset_root=str(tmp_path / "demos"), checkpoint_dir=str(tmp_path / "ckpt"))
     out = pretrain_sim_base.main(
-        episodes_per_task=1, steps=2, dataset_root=str(tmp_path / "demos"), out=str(tmp_path / "base"),
+        episodes_per_task=1, steps=2, warmup_steps=1, dataset_root=str(tmp_path / "demos"), out=str(tmp_path / "base"),
         checkpoint_dir=str(tmp_path / "ckpt"), assets_dir=str(tmp_path / "assets"), demo_workers=1,
         vision=vision, vision_workers=1)
     made = json.loads((out / "made.json").read_text())
@@ -27,6 +30,7 @@ def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
     assert stage["renders"] == 2 * 2 * 2 * 3 and stage["scene_seeds"][0] >= 200_000 and stage["config"]["steps"] == 2
     assert len(stage["val_rmse_m"]) == 6 and set(stage["val_rmse_m_by"]) == set(vision.cameras)
     assert made["steps"] == 2 and made["data"]["episodes"] == 2 and made["data"]["mode"] == "hard"
+    assert made["num_train_steps"] == 2 and made["optimizer"]["decay_steps"] == 2  # --steps: the cosine ends there
     assert made["data"]["seeds_tried"] == {"transfer_cube": [0, 0], "insertion": [0, 0]}
     assert made["data"]["episode_steps"] == 400 and made["data"]["noise"] == config_lib.SIM_DEMO_NOISE
     assert made["data"]["image_size"] == list(config_lib.SIM_DEMO_SIZE) and made["discrete_state_input"] is True
@@ -76,7 +80,6 @@ def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
     assert params["PaliGemma/llm/embedder/input_embedding"].shape == exported["PaliGemma/llm/embedder/input_embedding"].shape
     # --init-from: a new run from the export's weights on an existing dataset, with the export's norm stats;
     # the frozen SigLIP is the export's exactly (a random init would not be), the trained weights two steps away.
-    import pytest
 
     with pytest.raises(FileNotFoundError, match="no params/ there"):
         pretrain_sim_base.main(init_from=str(tmp_path / "nowhere"), dataset_root=str(tmp_path / "demos"))
