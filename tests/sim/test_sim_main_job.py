@@ -80,7 +80,6 @@ def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
     assert params["PaliGemma/llm/embedder/input_embedding"].shape == exported["PaliGemma/llm/embedder/input_embedding"].shape
     # --init-from: a new run from the export's weights on an existing dataset, with the export's norm stats;
     # the frozen SigLIP is the export's exactly (a random init would not be), the trained weights two steps away.
-
     with pytest.raises(FileNotFoundError, match="no params/ there"):
         pretrain_sim_base.main(init_from=str(tmp_path / "nowhere"), dataset_root=str(tmp_path / "demos"))
     with pytest.raises(FileNotFoundError, match="existing dataset"):
