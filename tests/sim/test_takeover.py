@@ -246,3 +246,18 @@ def test_takeover_dataset_staging_contents_and_resume(tmp_path, monkeypatch, cap
         takeover_demos.generate(tmp_path / "x", **{**kwargs, "tasks": ("transfer_cube_mirrored",)})
     with pytest.raises(FileNotFoundError, match="no policy at"):
         takeover_demos.generate(tmp_path / "y", **{**kwargs, "checkpoint": str(tmp_path / "missing")})
+    # Per-task switch steps replace `switches` for that task (and are part of the settings).
+    per_task = tmp_path / "per_task"
+    driver.queries = {}
+    takeover_demos.generate(per_task, **{**kwargs, "task_switches": ("transfer_cube=100",)})
+    record = json.loads((per_task.parent / "per_task.staging" / "transfer_cube_seed_0000001000.json").read_text())
+    assert record["policy_reached"] == [100] and list(record["takeovers"]) == ["100"]
+    assert json.loads((per_task / "meta" / "info.json").read_text())["total_frames"] == 400 - 100
+
+
+@pytest.mark.parametrize("entries", [("insertion=60",), ("transfer_cube",), ("transfer_cube=a,1",),
+                                     ("transfer_cube=-1",), ("transfer_cube=60", "transfer_cube=100")])
+def test_task_switches_refuse_what_they_cannot_mean(entries):
+    with pytest.raises(ValueError, match="task_switches entry"):
+        takeover_demos.parse_task_switches(entries, ("transfer_cube",))
+    assert takeover_demos.parse_task_switches(("transfer_cube=130,60",), ("transfer_cube",)) == {"transfer_cube": (60, 130)}

@@ -55,6 +55,22 @@ def kept_summary(root: str | pathlib.Path) -> dict:
     return {task: dict(sorted(cells.items(), key=lambda kv: int(kv[0]))) for task, cells in out.items()}
 
 
+def parse_task_switches(entries: tuple[str, ...], tasks: tuple[str, ...]) -> dict[str, tuple[int, ...]]:
+    """{task: switch steps} from entries "task=60,100,130" (tasks among `tasks`, each at most once)."""
+    out: dict[str, tuple[int, ...]] = {}
+    for entry in entries:
+        task, sep, steps = entry.partition("=")
+        try:
+            parsed = tuple(sorted(int(x) for x in steps.split(","))) if sep else ()
+        except ValueError:
+            parsed = ()
+        if task not in tasks or task in out or not parsed or min(parsed) < 0:
+            raise ValueError(f"task_switches entry {entry!r}: expected 'task=step,step,...' with steps >= 0, "
+                             f"once per task, for a task among {tasks}")
+        out[task] = parsed
+    return out
+
+
 def generate(
     root: str | pathlib.Path,
     checkpoint: str,
@@ -63,6 +79,7 @@ def generate(
     seeds_per_task: int = 40,
     start_seed: int = 1000,
     switches: tuple[int, ...] = (60, 100, 130, 160, 200, 240),
+    task_switches: tuple[str, ...] = (),
     execute_steps: int = 10,
     temporal_ensemble: float | None = 0.01,
     num_denoise_steps: int = 10,
@@ -87,6 +104,8 @@ def generate(
       start_seed: first seed of every task (keep the range below the evaluation seeds 10000+ and off the
         demos' seeds and the validation seeds 5000+).
       switches: steps at which the expert takes over, each from the policy's own state there.
+      task_switches: per-task switch steps instead of `switches`, as "task=60,100,130" (e.g. Insertion,
+        whose re-plan keeps the expert's phase durations, so that takeovers after ~130 run out of time).
       execute_steps: k, actions executed per chunk, as in closed-loop evaluation.
       temporal_ensemble: ACT's ensembling weight m (None: each chunk's own first k actions).
       num_denoise_steps: the policy's flow-matching steps per query.
@@ -112,6 +131,7 @@ def generate(
         raise ValueError(f"tasks must be among {takeover.TASKS}, got {tasks}")
     if seeds_per_task < 1 or not switches or min(switches) < 0:
         raise ValueError(f"need seeds_per_task >= 1 and switch steps >= 0, got {seeds_per_task} and {switches}")
+    per_task = {task: tuple(sorted(switches)) for task in tasks} | parse_task_switches(task_switches, tasks)
     ckpt = pathlib.Path(checkpoint)
     if not (ckpt / "params").is_dir():
         raise FileNotFoundError(f"no policy at {ckpt}: expected {ckpt / 'params'} (an export of "
@@ -125,7 +145,8 @@ def generate(
     made = ckpt / "made.json"
     settings = {"checkpoint": str(ckpt.resolve()), "policy_steps": json.loads(made.read_text()).get("steps")
                 if made.is_file() else None, "config": config_name, "tasks": list(tasks), "start_seed": start_seed,
-                "switches": sorted(switches), "execute_steps": execute_steps, "temporal_ensemble": temporal_ensemble,
+                "switches": sorted(switches), **({"task_switches": {t: list(v) for t, v in per_task.items()}}
+                                                 if task_switches else {}), "execute_steps": execute_steps, "temporal_ensemble": temporal_ensemble,
                 "num_denoise_steps": num_denoise_steps, "mode": mode, "pool": pool, "height": height, "width": width,
                 "cameras": list(cameras), "with_demos": with_demos}
     staging = demos.staging_dir(out)
@@ -150,7 +171,7 @@ def generate(
             for seed in bar:
                 rec_file = staging / SEED_RECORD.format(task=task, seed=seed)
                 rec = (json.loads(rec_file.read_text()) if rec_file.is_file() else
-                       run_seed(env, policy.infer, seed, tuple(sorted(switches)), execute_steps, temporal_ensemble,
+                       run_seed(env, policy.infer, seed, per_task[task], execute_steps, temporal_ensemble,
                                 staging))
                 for step, r in sorted(rec["takeovers"].items(), key=lambda kv: int(kv[0])):
                     tried += 1
