@@ -1,7 +1,8 @@
 """Pretrain the simulated-ALOHA pi0.5 base that the README main job adapts, and export it.
 
 1. Hard train-pool demos of both tasks (TransferCube, Insertion), seeds 0, 1, ... per task (far below the
-   evaluation seeds, 10000+), 400-step episodes rendered at 112x112, noise-injected (config.SIM_DEMO_NOISE),
+   evaluation seeds, 10000+), 400-step episodes rendered at 112x112, noise-injected (config.SIM_DEMO_NOISE,
+   SIM_DEMO_WINDOW_NOISE in the free-motion windows),
    to data/aloha_sim_hard_train (if missing; resumable; both cores simulate);
 2. their norm stats (if missing);
 3. on a fresh start, the vision stage (training/vision_stage.py): SigLIP learns the objects' positions
@@ -11,7 +12,7 @@
 5. export of the last checkpoint to pretrained/pi05_sim_base/: params/ (float32 Orbax, openpi's layout),
    assets/trossen/norm_stats.json and made.json (the recipe, the demo seeds and the final loss).
 
-    python scripts/pretrain_sim_base.py [--episodes-per-task 100] [--steps 20000]
+    python scripts/pretrain_sim_base.py [--episodes-per-task 100] [--steps 4500]
     python scripts/pretrain_sim_base.py --export-only     # export the last checkpoint of a run in progress
     python scripts/pretrain_sim_base.py --init-from pretrained/pi05_sim_base --dataset-root data/aloha_sim_takeover \
         --exp-name takeover --steps 6000 --peak-lr 2e-4   # a new phase on an existing dataset (expert takeovers)

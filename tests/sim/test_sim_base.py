@@ -34,12 +34,17 @@ def test_made_json_is_the_recipe_of_the_registered_config():
     demos' episode length and resolution the sim configs assume."""
     import dataclasses
 
+    from priorvla_jax.sim import scenes
+
     made = json.loads((BASE / "made.json").read_text())
     config = config_lib.get_config("pi05_sim_base")
     assert made["model"] == json.loads(json.dumps(dataclasses.asdict(config.base)))
     assert made["discrete_state_input"] is config.data.discrete_state_input is True
     assert made["data"]["image_size"] == list(config_lib.SIM_DEMO_SIZE)
     assert made["data"]["episode_steps"] == 400 and made["batch_size"] == config.loader.global_batch_size
+    assert made["data"]["noise"] == config_lib.SIM_DEMO_NOISE and made["data"]["window_noise"] == config_lib.SIM_DEMO_WINDOW_NOISE
+    assert made["data"]["hard_scene_revision"] == scenes.HARD_SCENE_REVISION  # demos of today's Hard scenes
+    assert made["num_train_steps"] == made["steps"] == config.num_train_steps  # a finished run, not an interim export
     assert made["optimizer"] == json.loads(json.dumps(dataclasses.asdict(config.optimizer)))
     assert made["augmentation"] == {"augment": config.loader.augment, "geometric": config.loader.augment_geometric}
 
@@ -83,3 +88,22 @@ def test_base_predicts_the_experts_chunks_on_a_held_out_episode(base_policy, mak
         err_model.append(np.mean((chunk[:len(target)] - target) ** 2))
         err_hold.append(np.mean((np.broadcast_to(ep.states[t], target.shape) - target) ** 2))
     assert np.mean(err_model) < 0.5 * np.mean(err_hold), (np.mean(err_model), np.mean(err_hold))
+
+
+def test_base_looks_where_the_cube_is_at_the_first_step(base_policy, make_env):
+    """Every episode starts from the same joints, so at t = 0 only the images tell seeds apart: on Hard
+    train-pool validation seeds (never demos), the base's actions 40-50 of its first chunk deviate from
+    their mean over seeds the way the expert's plan does (Pearson correlation of the deviations; a blind
+    policy, the same chunk for every seed but for sampling noise, scores ~0: the previous base -0.14)."""
+    from priorvla_jax.sim import experts
+
+    env = make_env(task="transfer_cube", mode="hard", size=config_lib.SIM_DEMO_SIZE[0])
+    pred, expert = [], []
+    for seed in range(5000, 5008):
+        obs = env.reset(seed)
+        expert.append(experts.plan("transfer_cube", seed, env.scene, env.config.max_steps)[40:50])
+        pred.append(base_policy.infer({**obs, "noise_seed": 0})["actions"][40:50])  # the same noise for all
+    dp = np.stack(pred) - np.mean(pred, axis=0)
+    de = np.stack(expert) - np.mean(expert, axis=0)
+    corr = float(np.sum(dp * de) / np.sqrt(np.sum(dp * dp) * np.sum(de * de)))
+    assert corr > 0.5, corr

@@ -42,7 +42,7 @@ SIM_ADAPT_DATA = "data/aloha_sim_easy_adapt"
 SIM_DEMO_SIZE = (112, 112)
 SIM_DEMO_NOISE = 0.01  # rad, arm-joint noise on the executed commands of the pretraining demos
 # rad, the arm-joint noise in the demos' free-motion windows (sim/experts.py NOISE_WINDOWS); 0 = none.
-SIM_DEMO_WINDOW_NOISE = 0.0
+SIM_DEMO_WINDOW_NOISE = 0.03
 # Actions executed per query (of H = 50) in the sim evaluation, chosen on train-pool validation seeds
 # (docs/sim.md), never on the evaluation seeds.
 SIM_EXECUTE_STEPS = 25
@@ -93,8 +93,10 @@ def sim_base() -> TrainConfig:
         # the state, blind (t = 0 vision correlation ~0; docs/sim.md). The first 60 frames of each episode
         # appear 4x per epoch (41% of the samples).
         loader=LoaderConfig(global_batch_size=32, early_frames=60, early_frame_repeat=4, **_SIM_LOADER),
-        optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=500, decay_steps=20_000, weight_decay=1e-4),
-        num_train_steps=20_000,
+        optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=500, decay_steps=4500, weight_decay=1e-4),
+        # One annealed cosine that fits a session of this 2-core CPU (~1 h); 20k steps at the same peak did
+        # not do better by step 10,500 on validation seeds (docs/sim.md, recipe v9).
+        num_train_steps=4500,
         ema_decay=0.999,
         log_interval=50,
         save_interval=250,
