@@ -94,7 +94,7 @@ def test_base_looks_where_the_cube_is_at_the_first_step(base_policy, make_env):
     """Every episode starts from the same joints, so at t = 0 only the images tell seeds apart: on Hard
     train-pool validation seeds (never demos), the base's actions 40-50 of its first chunk deviate from
     their mean over seeds the way the expert's plan does (Pearson correlation of the deviations; a blind
-    policy, the same chunk for every seed but for sampling noise, scores ~0: the previous base -0.14)."""
+    policy, the same chunk for every seed but for sampling noise, scores ~0; the previous base -0.34)."""
     from priorvla_jax.sim import experts
 
     env = make_env(task="transfer_cube", mode="hard", size=config_lib.SIM_DEMO_SIZE[0])

@@ -94,8 +94,8 @@ def sim_base() -> TrainConfig:
         # appear 4x per epoch (41% of the samples).
         loader=LoaderConfig(global_batch_size=32, early_frames=60, early_frame_repeat=4, **_SIM_LOADER),
         optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=500, decay_steps=4500, weight_decay=1e-4),
-        # One annealed cosine that fits a session of this 2-core CPU (~1 h); 20k steps at the same peak did
-        # not do better by step 10,500 on validation seeds (docs/sim.md, recipe v9).
+        # One annealed cosine that fits a session of this 2-core CPU (~1 h); a 20k-step cosine at the same peak
+        # stayed at 0-2 of 10 validation episodes from step 5250 to 10,500 (docs/sim.md, recipe v9).
         num_train_steps=4500,
         ema_decay=0.999,
         log_interval=50,
