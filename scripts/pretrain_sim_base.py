@@ -205,8 +205,9 @@ def main(
                                  assets_dir=assets_dir or config.data.assets_dir),
         **({"num_train_steps": steps} if steps is not None else {}),
     )
-    if steps is not None:  # a run's cosine ends where it does (a shorter run is annealed, not cut off)
-        config = dataclasses.replace(config, optimizer=dataclasses.replace(config.optimizer, decay_steps=steps))
+    # A run's cosine ends where the run does (a shorter run is annealed, not cut off at high lr).
+    config = dataclasses.replace(config, optimizer=dataclasses.replace(config.optimizer,
+                                                                       decay_steps=config.num_train_steps))
     if init_from is not None:
         init = pathlib.Path(init_from)
         if not (init / "params").is_dir():
@@ -216,8 +217,7 @@ def main(
             raise FileNotFoundError(f"--init-from trains on an existing dataset, and there is none at {root} "
                                     f"(write one with scripts/generate_takeover_demos.py or generate_demos.py)")
         config = dataclasses.replace(
-            config, weights=dataclasses.replace(config.weights, source="checkpoint", path=str(init / "params")),
-            optimizer=dataclasses.replace(config.optimizer, decay_steps=config.num_train_steps))
+            config, weights=dataclasses.replace(config.weights, source="checkpoint", path=str(init / "params")))
     schedule = {k: v for k, v in (("peak_lr", peak_lr), ("warmup_steps", warmup_steps)) if v is not None}
     config = dataclasses.replace(config, optimizer=dataclasses.replace(config.optimizer, **schedule))
     if config.optimizer.warmup_steps >= config.optimizer.decay_steps:
