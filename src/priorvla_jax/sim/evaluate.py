@@ -273,7 +273,7 @@ def evaluate(
 
         policy = Policy.from_checkpoint(config.policy_config, config.checkpoint, param_dtype="float32",
                                         num_steps=config.num_denoise_steps)
-        infer, metadata = policy.infer, {**policy.metadata, "checkpoint": str(pathlib.Path(config.checkpoint).resolve())}
+        infer, metadata = policy.infer, {**policy.metadata, "checkpoint": config.settings()["checkpoint"]}
     if pending and infer is not None:
         _run_pending(config, infer, pending, records, out_dir, video_camera, log)
     elif pending:

@@ -145,10 +145,11 @@ def generate(
     made = ckpt / "made.json"
     settings = {"checkpoint": str(ckpt.resolve()), "policy_steps": json.loads(made.read_text()).get("steps")
                 if made.is_file() else None, "config": config_name, "tasks": list(tasks), "start_seed": start_seed,
-                "switches": sorted(switches), **({"task_switches": {t: list(v) for t, v in per_task.items()}}
-                                                 if task_switches else {}), "execute_steps": execute_steps, "temporal_ensemble": temporal_ensemble,
+                "switches": sorted(switches), "execute_steps": execute_steps, "temporal_ensemble": temporal_ensemble,
                 "num_denoise_steps": num_denoise_steps, "mode": mode, "pool": pool, "height": height, "width": width,
                 "cameras": list(cameras), "with_demos": with_demos}
+    if task_switches:  # only then: a staging folder made without them keeps its settings
+        settings["task_switches"] = {t: list(v) for t, v in per_task.items()}
     staging = demos.staging_dir(out)
     settings_file = staging / "settings.json"
     if settings_file.is_file() and json.loads(settings_file.read_text()) != settings:
