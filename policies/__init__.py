@@ -5,8 +5,8 @@ actions out). The request keys are the ones openpi's example clients send, so th
     spec = get_policy("aloha", adapt_to_pi=True)
 
 Importing this package registers every module's `make_policy` under its name with the data layer
-(`priorvla_jax.data.policy_base.register_policy`), which is how a `DataConfig(policy="aloha")` finds it
-without the data layer importing this package. Training configs and the server import it.
+(`priorvla_jax.data.policy_base.register_policy`), which is how a `DataConfig(policy="aloha")` finds it.
+The registry imports this package at its first lookup, so no caller needs to import it first.
 """
 
 from __future__ import annotations

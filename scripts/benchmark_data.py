@@ -114,7 +114,6 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
 
-    import policies  # noqa: F401  (registers the robot policies DataConfig names)
     from priorvla_jax.data.compute_norm_stats import compute_stats
     from priorvla_jax.data.data_config import DataConfig, LoaderConfig
     from priorvla_jax.data.lerobot_source import DatasetSpec

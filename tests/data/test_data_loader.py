@@ -6,13 +6,12 @@ import json
 import numpy as np
 import pytest
 
-import policies  # noqa: F401  (registers the robot policies DataConfig names)
+from priorvla_jax.data.batch import Observation, validate_batch
 from priorvla_jax.data.compute_norm_stats import compute_stats
 from priorvla_jax.data.data_config import DataConfig, LoaderConfig
 from priorvla_jax.data.errors import DataKeyError, DatasetNotFoundError
 from priorvla_jax.data.lerobot_source import DatasetSpec, LeRobotSource, resolve_root, select_episodes
 from priorvla_jax.data.loader import DataLoader, sample_indices, sample_positions
-from priorvla_jax.data.batch import Observation, validate_batch
 from priorvla_jax.data.tokenizer import TINY_TOKENIZER_PATH
 
 B = 6

@@ -7,7 +7,6 @@ import logging
 import numpy as np
 import pytest
 
-import policies  # noqa: F401  (registers the robot policies DataConfig names)
 from priorvla_jax.data.compute_norm_stats import compute_norm_stats, compute_stats
 from priorvla_jax.data.data_config import DataConfig
 from priorvla_jax.data.errors import NormStatsError

@@ -237,17 +237,20 @@ def test_no_prompt_and_no_default_is_an_error(wire_dir):
         inputs(_request(wire_dir, "aloha_sim"))
 
 
-def test_data_layer_does_not_import_policies():
-    # The data layer finds embodiments through its registry; only the layers above import `policies`.
+def test_the_first_lookup_registers_the_shipped_policies_in_a_fresh_interpreter():
+    # No caller imports `policies` first (compute_norm_stats did not, and found none): the registry imports
+    # it at its first lookup, and importing the data layer or the configs alone does not import it.
     import subprocess
     import sys
 
     code = (
         "import sys\n"
         "import priorvla_jax.data.data_config, priorvla_jax.data.loader, priorvla_jax.data.compute_norm_stats\n"
-        "assert 'policies' not in sys.modules, sorted(m for m in sys.modules if m.startswith('policies'))\n"
         "import priorvla_jax.training.config\n"
-        "assert 'policies' in sys.modules\n"
+        "assert 'policies' not in sys.modules, sorted(m for m in sys.modules if m.startswith('policies'))\n"
+        "from priorvla_jax.data import policy_base\n"
+        "assert policy_base.make_policy('aloha', adapt_to_pi=False).name == 'aloha'\n"
+        "assert list(policy_base.registered_policies()) == ['libero', 'aloha', 'droid']\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr

@@ -17,8 +17,9 @@ computed over whole dataset columns without decoding a single image.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Mapping
+import dataclasses
+import importlib
 from typing import Any
 
 import numpy as np
@@ -64,9 +65,26 @@ class PolicySpec:
     metadata: tuple[tuple[str, Any], ...] = ()
 
 
-# The embodiments a DataConfig can name. The `policies/` package (next to src/) registers its modules when
-# imported; the layers that choose a policy (training configs, serving) import it, so data never does.
+# The embodiments a DataConfig can name. The `policies/` package (next to src/, installed with this one)
+# registers its modules when imported, and new embodiments may register more. The lookups below import it
+# themselves, so every entry point (`python -m ...`, scripts, train.py, the server, a spawned worker) finds the
+# shipped policies without its caller importing anything first. The import waits for the first lookup because
+# `policies` imports this module: at import time it would be circular.
 _POLICY_FACTORIES: dict[str, Callable[..., PolicySpec]] = {}
+_SHIPPED_POLICIES_PACKAGE = "policies"
+
+
+def _register_shipped_policies() -> None:
+    """Imports `policies`, which registers libero, aloha and droid (a no-op after the first call)."""
+    try:
+        importlib.import_module(_SHIPPED_POLICIES_PACKAGE)
+    except ModuleNotFoundError as err:
+        if err.name != _SHIPPED_POLICIES_PACKAGE:
+            raise  # a policy module's own missing dependency: its message says which
+        raise DataKeyError(
+            f"the robot policies package {_SHIPPED_POLICIES_PACKAGE!r} (policies/ next to src/) is not importable;"
+            " install the project with `pip install -e .` from the repository root"
+        ) from err
 
 
 def register_policy(name: str, factory: Callable[..., PolicySpec]) -> None:
@@ -78,20 +96,20 @@ def register_policy(name: str, factory: Callable[..., PolicySpec]) -> None:
 
 
 def registered_policies() -> dict[str, Callable[..., PolicySpec]]:
-    """{name: factory}: what a spawned worker process registers again (factories pickle by reference)."""
+    """{name: factory}, the shipped policies included: what a spawned worker process registers again
+    (factories pickle by reference), so that policies registered at run time reach it too."""
+    _register_shipped_policies()
     return dict(_POLICY_FACTORIES)
 
 
 def make_policy(name: str, **options) -> PolicySpec:
     """The registered policy `name`, built with its keyword options."""
+    _register_shipped_policies()
     if name not in _POLICY_FACTORIES:
-        hint = (
-            "no policy is registered: `import policies` (the package next to src/) registers libero, aloha and"
-            " droid; training configs and the server import it"
-            if not _POLICY_FACTORIES
-            else f"registered policies: {list(_POLICY_FACTORIES)} (a new embodiment: see policies/template.py)"
+        raise DataKeyError(
+            f"unknown policy {name!r}; registered policies: {list(_POLICY_FACTORIES)} (a new embodiment: see"
+            " policies/template.py)"
         )
-        raise DataKeyError(f"unknown policy {name!r}; {hint}")
     return _POLICY_FACTORIES[name](**options)
 
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-import policies  # noqa: F401  (registers the robot policies the configs name)
 from priorvla_jax import paths
 from priorvla_jax.data.data_config import DataConfig, LoaderConfig
 from priorvla_jax.errors import UserError, unknown_name_message
