@@ -4,6 +4,7 @@
 import asyncio
 import threading
 
+import numpy as np
 import pytest
 
 import priorvla_jax.sim  # noqa: F401  (sets MUJOCO_GL=egl before anything imports mujoco)
@@ -96,3 +97,37 @@ def make_env():
     yield make
     for e in envs:
         e.close()
+
+
+def _assert_dataset_holds(root, staged, cameras, repo_id="priorvla/aloha_sim"):
+    """Every frame LeRobot reads back from root equals the staged episodes' frames, in order: images (as
+    LeRobot returns them, float [3, H, W] in [0, 1]), state, action, task, episode and frame index."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset(repo_id, root=root)
+    i = 0
+    for episode, path in enumerate(staged):
+        with np.load(path) as z:
+            want = {k: z[k] for k in z.files}
+        assert len(want["states"]) == len(want["actions"]) > 0
+        for t in range(len(want["states"])):
+            frame = ds[i]
+            where = f"{path.name} frame {t} (dataset index {i})"
+            assert (int(frame["episode_index"]), int(frame["frame_index"])) == (episode, t), where
+            assert frame["task"] == str(want["prompt"]), where
+            np.testing.assert_array_equal(frame["observation.state"].numpy(), want["states"][t], err_msg=where)
+            np.testing.assert_array_equal(frame["action"].numpy(), want["actions"][t], err_msg=where)
+            for c in cameras:
+                image = frame[f"observation.images.{c}"].numpy()
+                assert image.shape == want[f"image_{c}"][t].shape, where
+                np.testing.assert_array_equal(np.round(image * 255).astype(np.uint8), want[f"image_{c}"][t],
+                                              err_msg=f"{where}, {c}")
+            i += 1
+    assert len(ds) == i
+
+
+@pytest.fixture
+def assert_dataset_holds():
+    """assert_dataset_holds(root, staged, cameras, repo_id): the dataset written from the staged episodes
+    (sim/demos.py's npz files) holds exactly their frames, in order, as LeRobot reads them back."""
+    return _assert_dataset_holds

@@ -1,4 +1,8 @@
-"""sim.demos: a dataset of one episode per task that the project's data pipeline loads; reruns do no work."""
+"""sim.demos: the written dataset holds every staged frame (images, state, action, task) as LeRobot reads it
+back, for ALOHA's and other shapes; the project's data pipeline loads it; reruns do no work."""
+
+import json
+import shutil
 
 import numpy as np
 import pytest
@@ -6,14 +10,74 @@ import pytest
 from priorvla_jax.sim import demos
 
 TASKS = ("transfer_cube", "insertion")
+CAMERAS = ("cam_high", "cam_left_wrist", "cam_right_wrist")
+HEIGHT, WIDTH = 24, 32  # not square: a height/width swap anywhere shows
+
+
+def _files(root):
+    """{relative path: (size, mtime)} of every file under root and its staging folder."""
+    out = {}
+    for top in (root, demos.staging_dir(root)):
+        out |= {str(p.relative_to(top.parent)): (p.stat().st_size, p.stat().st_mtime_ns)
+                for p in top.rglob("*") if p.is_file()}
+    return out
 
 
 @pytest.fixture(scope="module")
 def demo_root(tmp_path_factory):
+    """One Hard episode per task, shared read-only: a test that changes it fails here, at teardown (tests
+    that need to change a dataset make their own, e.g. from a copy of this staging folder)."""
     root = tmp_path_factory.mktemp("demos") / "aloha_both"
-    demos.generate(root, tasks=TASKS, mode="hard", num_episodes=1, height=32, width=32,
-                   cameras=("cam_high", "cam_left_wrist", "cam_right_wrist"), progress=False)
-    return root
+    demos.generate(root, tasks=TASKS, mode="hard", num_episodes=1, height=HEIGHT, width=WIDTH, cameras=CAMERAS,
+                   progress=False)
+    before = _files(root)
+    yield root
+    assert _files(root) == before, "a test changed the shared demo dataset"
+
+
+def test_dataset_holds_every_staged_frame(demo_root, assert_dataset_holds):
+    staging = demos.staging_dir(demo_root)
+    staged = [demos.stage_path(staging, task, 0) for task in TASKS]
+    for path in staged:
+        with np.load(path) as z:
+            assert bool(z["success"]) and z["image_cam_high"].shape == (400, 3, HEIGHT, WIDTH), path
+    assert_dataset_holds(demo_root, staged, CAMERAS)
+
+
+def _stage_synthetic(path, prompt, frames, state_dim, action_dim, cameras, height, width, seed):
+    """A staged successful episode of random content with the given shapes; returns its path."""
+    rng = np.random.default_rng(seed)
+    images = {f"image_{c}": rng.integers(0, 256, (frames, 3, height, width), dtype=np.uint8) for c in cameras}
+    np.savez_compressed(path, states=rng.normal(size=(frames, state_dim)).astype(np.float32),
+                        actions=rng.normal(size=(frames, action_dim)).astype(np.float32), success=True,
+                        prompt=prompt, **images)
+    return path
+
+
+def test_writer_keeps_any_state_action_and_camera(tmp_path, assert_dataset_holds):
+    """Meta-World-like episodes (4-D actions, an 8-D state, another camera name, 6x10 images, two prompts of
+    different lengths, 80 Hz) are written as they are and read back frame for frame."""
+    staged = [_stage_synthetic(tmp_path / "a.npz", "push the puck", 5, 8, 4, ("corner",), 6, 10, seed=0),
+              _stage_synthetic(tmp_path / "b.npz", "open the drawer", 7, 8, 4, ("corner",), 6, 10, seed=1)]
+    demos.write_dataset(tmp_path / "ds", staged, ("corner",), "priorvla/metaworld_test", fps=80)
+    assert_dataset_holds(tmp_path / "ds", staged, ("corner",), "priorvla/metaworld_test")
+    assert json.loads((tmp_path / "ds" / "meta" / "info.json").read_text())["fps"] == 80
+
+
+def test_writer_refuses_episodes_it_cannot_write(tmp_path):
+    a = _stage_synthetic(tmp_path / "a.npz", "p", 3, 8, 4, ("corner",), 6, 10, seed=0)
+    other_action = _stage_synthetic(tmp_path / "b.npz", "p", 3, 8, 5, ("corner",), 6, 10, seed=1)
+    with pytest.raises(ValueError, match=r"b.npz has the features .* expected the first episode's"):
+        demos.write_dataset(tmp_path / "one", [a, other_action], ("corner",), "x/y")
+    with pytest.raises(ValueError, match=r"lacks \['image_side'\]"):
+        demos.write_dataset(tmp_path / "two", [a], ("side",), "x/y")
+    channel_last = tmp_path / "c.npz"
+    np.savez(channel_last, states=np.zeros((3, 8), np.float32), actions=np.zeros((3, 4), np.float32), prompt="p",
+             success=True, image_corner=np.zeros((3, 6, 10, 3), np.uint8))
+    with pytest.raises(ValueError, match=r"expected image_corner uint8 \[3, 3, H, W\]"):
+        demos.write_dataset(tmp_path / "three", [channel_last], ("corner",), "x/y")
+    with pytest.raises(ValueError, match="no staged episodes"):
+        demos.write_dataset(tmp_path / "four", [], ("corner",), "x/y")
 
 
 def test_dataset_loads_through_data_pipeline(demo_root, tmp_path):
@@ -37,31 +101,27 @@ def test_dataset_loads_through_data_pipeline(demo_root, tmp_path):
         assert batch["image_masks"][cam].all()
 
 
-def test_dataset_contents_and_resume(demo_root, capsys):
-    import json
+def test_dataset_metadata_and_resume(demo_root, tmp_path, capsys):
+    import pandas as pd  # LeRobot v3.0 keeps the task table in meta/tasks.parquet, indexed by the prompt
 
     info = json.loads((demo_root / "meta" / "info.json").read_text())
     assert info["total_episodes"] == 2 and info["total_frames"] == 800 and info["fps"] == 50
-    import pandas as pd  # LeRobot v3.0 keeps the task table in meta/tasks.parquet, indexed by the prompt
-
     tasks = list(pd.read_parquet(demo_root / "meta" / "tasks.parquet").index)
     assert sorted(tasks) == sorted(["Transfer the cube.", "Insert the peg into the socket."])
-    assert info["features"]["observation.images.cam_high"]["shape"] == [32, 32, 3]
+    assert info["features"]["observation.images.cam_high"]["shape"] == [HEIGHT, WIDTH, 3]
     assert info["features"]["action"]["shape"] == [14]
-    staging = demos.staging_dir(demo_root)
-    for task in TASKS:
-        staged = demos.stage_path(staging, task, 0)
-        assert bool(np.load(staged)["success"]), task
-    # Killed before writing: the rerun rebuilds from the staged episodes, simulating nothing.
-    import shutil
-
-    shutil.rmtree(demo_root)
-    demos.generate(demo_root, tasks=TASKS, mode="hard", num_episodes=1, height=32, width=32, progress=False)
+    # This test's own dataset from a copy of the staged episodes, killed while writing (a partial root):
+    # the rerun rebuilds it from the staged episodes, simulating nothing.
+    root = tmp_path / "aloha_both"
+    shutil.copytree(demos.staging_dir(demo_root), demos.staging_dir(root))
+    (root / "data").mkdir(parents=True)
+    kw = dict(tasks=TASKS, mode="hard", num_episodes=1, height=HEIGHT, width=WIDTH, progress=False)
+    demos.generate(root, **kw)
     assert "0 episodes simulated" in capsys.readouterr().out
-    assert json.loads((demo_root / "meta" / "info.json").read_text())["total_episodes"] == 2
+    assert json.loads((root / "meta" / "info.json").read_text())["total_frames"] == 800
     with pytest.raises(ValueError, match="other settings"):
-        shutil.rmtree(demo_root)
-        demos.generate(demo_root, tasks=TASKS, mode="easy", num_episodes=1, height=32, width=32, progress=False)
+        shutil.rmtree(root)
+        demos.generate(root, **{**kw, "mode": "easy"})
 
 
 def test_worker_processes_keep_the_same_seeds_and_episodes(tmp_path):
@@ -95,8 +155,6 @@ def _finished_dataset(tmp_path):
 def test_a_finished_dataset_made_with_other_settings_is_not_reused(tmp_path, capsys):
     """generate() on a complete dataset checks the staged settings first: other noise settings raise (they
     are other data), and settings staged before window noise existed count as window_noise 0."""
-    import json
-
     root, staging = _finished_dataset(tmp_path)
     legacy = {"tasks": ["transfer_cube"], "mode": "easy", "pool": "train", "height": 32, "width": 32,
               "cameras": ["cam_high"], "start_seed": 0, "noise": 0.01, "max_steps": 400}
@@ -113,8 +171,6 @@ def test_a_finished_dataset_made_with_other_settings_is_not_reused(tmp_path, cap
 def test_hard_demos_from_an_older_scene_revision_are_not_reused(tmp_path, capsys):
     """Hard demos staged before the scene revision was recorded (revision 1: the table 15 mm too high) or
     with another revision raise, naming the revisions; current ones are reused."""
-    import json
-
     from priorvla_jax.sim import scenes
 
     root, staging = _finished_dataset(tmp_path)

@@ -40,24 +40,63 @@ def _save_staged(path: pathlib.Path, ep) -> None:
     tmp.replace(path)  # atomic: a killed run never leaves a half-written episode
 
 
-def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple[str, ...], repo_id: str) -> None:
-    """LeRobot v3.0 dataset (lerobot's own writer) from staged successful episodes, in the given order."""
+def _read_staged(path: pathlib.Path, cameras: tuple[str, ...]) -> tuple[str, np.ndarray, np.ndarray, dict]:
+    """(prompt, states [T, S], actions [T, A], {camera: images [T, H, W, 3]}) of a staged episode, checked.
+
+    Any state and action sizes (ALOHA's 14, Meta-World's 4-D actions) and any camera names: the dataset's
+    features are whatever the staged episodes hold."""
+    with np.load(path) as z:  # each z[key] decompresses the whole array: read every array once
+        missing = [k for k in ("prompt", "states", "actions", *(f"image_{c}" for c in cameras)) if k not in z.files]
+        if missing:
+            raise ValueError(f"staged episode {path} lacks {missing}: expected prompt, states [T, S], actions "
+                             f"[T, A] and image_<camera> [T, 3, H, W] for the cameras {list(cameras)}")
+        prompt, states, actions = str(z["prompt"]), z["states"], z["actions"]
+        images = {c: z[f"image_{c}"] for c in cameras}
+    n = len(states)
+    if states.ndim != 2 or actions.ndim != 2 or len(actions) != n or n == 0:
+        raise ValueError(f"staged episode {path}: expected states [T, S] and actions [T, A] with the same T > 0, "
+                         f"got {states.shape} and {actions.shape}")
+    for c, img in images.items():
+        if img.dtype != np.uint8 or img.ndim != 4 or img.shape[:2] != (n, 3):
+            raise ValueError(f"staged episode {path}: expected image_{c} uint8 [{n}, 3, H, W], got {img.dtype} "
+                             f"{img.shape}")
+    # Channel-last per frame, as LeRobot's image features are stored (height, width, channels).
+    return prompt, states.astype(np.float32), actions.astype(np.float32), {
+        c: img.transpose(0, 2, 3, 1) for c, img in images.items()}
+
+
+def _features(states: np.ndarray, actions: np.ndarray, images: dict) -> dict:
+    """LeRobot features of one episode's arrays (as _read_staged returns them)."""
+    return {
+        **{f"observation.images.{c}": {"dtype": "image", "shape": img.shape[1:], "names": ["height", "width", "channels"]}
+           for c, img in images.items()},
+        "observation.state": {"dtype": "float32", "shape": states.shape[1:], "names": None},
+        "action": {"dtype": "float32", "shape": actions.shape[1:], "names": None},
+    }
+
+
+def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple[str, ...], repo_id: str, *,
+                  fps: int = FPS) -> None:
+    """LeRobot v3.0 dataset (lerobot's own writer) from staged successful episodes, in the given order.
+
+    Frame t of an episode holds the request seen before step t (its state and images) and the action taken
+    at t; the features (state and action sizes, image sizes) are the first episode's, and every other
+    episode must have the same. fps: the simulator's control rate (ALOHA's 50 Hz by default)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    first = np.load(staged[0])
-    features = {
-        **{f"observation.images.{c}": {"dtype": "image", "shape": (*first[f"image_{c}"].shape[2:], 3),  # [T, 3, H, W]
-                                       "names": ["height", "width", "channels"]} for c in cameras},
-        "observation.state": {"dtype": "float32", "shape": (14,), "names": None},
-        "action": {"dtype": "float32", "shape": (14,), "names": None},
-    }
-    # PNG encoding on writer threads overlaps the rest of LeRobot's per-frame work.
-    ds = LeRobotDataset.create(repo_id, fps=FPS, features=features, root=root, use_videos=False,
-                               image_writer_threads=IMAGE_WRITER_THREADS)
+    if not staged:
+        raise ValueError(f"no staged episodes to write to {root}")
+    ds, features = None, None
     for path in staged:
-        with np.load(path) as z:  # each z[key] decompresses the whole array: read every array once
-            prompt, states, actions = str(z["prompt"]), z["states"], z["actions"]
-            images = {c: z[f"image_{c}"].transpose(0, 2, 3, 1) for c in cameras}
+        prompt, states, actions, images = _read_staged(path, tuple(cameras))
+        if ds is None:
+            features = _features(states, actions, images)
+            # PNG encoding on writer threads overlaps the rest of LeRobot's per-frame work.
+            ds = LeRobotDataset.create(repo_id, fps=fps, features=features, root=root, use_videos=False,
+                                       image_writer_threads=IMAGE_WRITER_THREADS)
+        elif (shapes := _features(states, actions, images)) != features:
+            raise ValueError(f"staged episode {path} has the features {shapes}, expected the first episode's "
+                             f"({staged[0]}) {features}")
         for t in range(len(states)):
             frame = {f"observation.images.{c}": images[c][t] for c in cameras}
             frame["observation.state"] = states[t]
