@@ -9,6 +9,7 @@ import pathlib
 
 import pytest
 
+from priorvla_jax import paths
 from priorvla_jax.sim import benchmark as bm
 
 
@@ -81,5 +82,30 @@ def test_grid_guards(tmp_path):
     config = bm.train_config(grid, "pi05_full_sim", "fewshot")
     assert config.data.dataset.num_episodes == 10 and config.data.dataset.root == str(grid.pool_dir)
     assert config.optimizer.decay_steps == grid.steps == config.num_train_steps
-    assert config.weights.path == "pretrained/pi05_sim_base/params"
+    assert config.weights.path == str(paths.REPO_ROOT / "pretrained/pi05_sim_base/params")
     assert bm.train_config(grid, "pi05_full_sim", "standard").data.dataset.num_episodes == 50
+
+
+def test_the_shipped_base_is_found_from_any_directory(tmp_path, monkeypatch):
+    """Run from another directory, the runner's paths into the shipped base (its weights, its norm stats, the
+    base cell's checkpoint) still point at it; the user's own paths (out_dir) stay relative to the cwd."""
+    from priorvla_jax.serving import policy as policy_lib
+
+    monkeypatch.chdir(tmp_path)
+    bench = _tiny_grid(pathlib.Path("bench"))
+    config = bm.train_config(bench, "priorvla_sim", "fewshot")
+    assert pathlib.Path(config.weights.path).is_dir(), config.weights.path
+    assert (pathlib.Path(config.data.base_checkpoint_dir) / "assets").is_dir(), config.data.base_checkpoint_dir
+    assert config.data.dataset.root == "bench/data/transfer_cube_mirrored_easy"
+
+    class Loaded(Exception):
+        pass
+
+    def from_checkpoint(cls, config_name, checkpoint, **kw):
+        raise Loaded(config_name, pathlib.Path(checkpoint))
+
+    monkeypatch.setattr(policy_lib.Policy, "from_checkpoint", classmethod(from_checkpoint))
+    with pytest.raises(Loaded) as loaded:
+        bm.run_cell(bench, bm.BASE_METHOD, "none", log=lambda _: None)
+    config_name, checkpoint = loaded.value.args
+    assert config_name == bm.BASE_CONFIG and (checkpoint / "params").is_dir(), checkpoint

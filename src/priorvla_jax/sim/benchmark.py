@@ -26,6 +26,7 @@ import json
 import pathlib
 import time
 
+from priorvla_jax import paths
 from priorvla_jax.sim import env as env_lib
 from priorvla_jax.sim import scenes
 from priorvla_jax.sim.media import plot_success_rates
@@ -62,7 +63,8 @@ class BenchmarkConfig:
         eval_seed: first evaluation seed.
         execute_steps: actions executed per query (the sim's k, chosen on train-pool validation seeds).
         max_steps: episode cap.
-        base_dir: the shipped base (params/ and assets/).
+        base_dir: the base (params/ and assets/); a path into the shipped folders (the default) is found
+            from any directory (`base_path`), another one is relative to the current directory.
         only: run just these cells, "<method>/<regime>" (the base: "base/none"); () runs the grid.
     """
 
@@ -128,6 +130,11 @@ class BenchmarkConfig:
         return self.main_eval_episodes if main else self.other_eval_episodes
 
     @property
+    def base_path(self) -> pathlib.Path:
+        """The base's folder as the runner opens it (the shipped base from the repository, whatever the cwd)."""
+        return pathlib.Path(paths.shipped(self.base_dir))
+
+    @property
     def pool_dir(self) -> pathlib.Path:
         return pathlib.Path(self.out_dir) / "data" / f"{self.task}_easy"
 
@@ -152,8 +159,8 @@ def train_config(bench: BenchmarkConfig, method: str, regime: str):
         checkpoint_dir=str(pathlib.Path(bench.out_dir) / "checkpoints"),
         num_train_steps=steps,
         optimizer=optimizer,
-        data=dataclasses.replace(c.data, dataset=dataset, base_checkpoint_dir=bench.base_dir),
-        weights=dataclasses.replace(c.weights, path=f"{bench.base_dir}/params"),
+        data=dataclasses.replace(c.data, dataset=dataset, base_checkpoint_dir=str(bench.base_path)),
+        weights=dataclasses.replace(c.weights, path=str(bench.base_path / "params")),
     )
 
 
@@ -201,7 +208,7 @@ def run_cell(bench: BenchmarkConfig, method: str, regime: str, log: Callable[[st
     if (cell / CELL_FILE).is_file():
         return json.loads((cell / CELL_FILE).read_text())
     if method == BASE_METHOD:
-        config_name, checkpoint, train_s = BASE_CONFIG, pathlib.Path(bench.base_dir), 0.0
+        config_name, checkpoint, train_s = BASE_CONFIG, bench.base_path, 0.0
     else:
         config_name = method
         checkpoint, train_s = _trained_checkpoint(bench, method, regime, log)
