@@ -90,10 +90,13 @@ def test_zero_policy_runs_resumes_and_reports(stub, tmp_path):
         img.verify()
     assert len((tmp_path / episode_log.EPISODES_FILE).read_text().splitlines()) == 4
 
-    # Rerun: nothing new is simulated or requested (not even a connection); the report is identical.
+    # Rerun: nothing new is simulated or requested (not even a connection); the report is identical, the
+    # server's metadata (the provenance) included, though this run never saw the server.
+    assert on_disk["server_metadata"] == {"stub": True, "action_horizon": H}
     again = ev.evaluate(config, log=lambda _: None)
     assert len(server.requests) == 4 * per_episode and server.connections == 1
-    assert again["episodes"] == results["episodes"]
+    assert json.loads((tmp_path / ev.RESULTS_FILE).read_text()) == on_disk
+    assert json.loads(json.dumps(again)) == on_disk
 
     # Extend the seed list: only the new seed runs (per mode).
     more = dataclasses_replace(config, seeds=(0, 1, 2))
@@ -272,6 +275,10 @@ def test_checkpoint_is_evaluated_in_process_and_pinned(tmp_path):
     assert episode["steps"] == 20 and episode["queries"] == 2 and episode["seed"] == 5000
     assert results["server_metadata"]["checkpoint"] == str(base.resolve())
     assert results["settings"]["checkpoint"] == str(base.resolve())
+    # A rerun has nothing to run and loads no policy, yet keeps the whole results.json, provenance included.
+    before = json.loads((tmp_path / "out" / ev.RESULTS_FILE).read_text())
+    ev.evaluate(config, log=lambda _: None)
+    assert json.loads((tmp_path / "out" / ev.RESULTS_FILE).read_text()) == before
 
     other = tmp_path / "copy"
     shutil.copytree(base, other)

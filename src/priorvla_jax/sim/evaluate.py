@@ -237,6 +237,12 @@ def write_results(config: EvalConfig, records: dict, out_dir: pathlib.Path, meta
     return results
 
 
+def recorded_metadata(out_dir: pathlib.Path) -> Any:
+    """The server metadata in out_dir's results.json (None without one): a rerun's provenance."""
+    path = out_dir / RESULTS_FILE
+    return json.loads(path.read_text()).get("server_metadata") if path.is_file() else None
+
+
 def _connect(config: EvalConfig):
     from priorvla_jax.serving.client import WebsocketClient
 
@@ -257,6 +263,9 @@ def evaluate(
     infer: query a policy in this process (e.g. `Policy.infer`, with its `metadata`) instead of the server
     at `host`/`port`; the requests and replies are the same dicts the websocket carries. Without it,
     `config.checkpoint` (if set) is loaded as such a policy.
+
+    With nothing left to run, no policy is asked for its metadata: results.json keeps the one recorded
+    by the run that ran the episodes (unless `metadata` is given).
     """
     out_dir = pathlib.Path(config.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -268,6 +277,8 @@ def evaluate(
         log(f"warning: {why}; no videos will be written")
         video_camera = None
     log(f"{len(config.episodes()) - len(pending)} episodes already done, {len(pending)} to run")
+    if not pending and metadata is None:
+        metadata = recorded_metadata(out_dir)
     if pending and infer is None and config.checkpoint is not None:
         from priorvla_jax.serving.policy import Policy
 
