@@ -52,6 +52,50 @@ def expert_plan(env, task, seed, high_grasp=0.0):
         experts.env_lib.place_objects = original
 
 
+def sim_state(env):
+    """The simulator's own state: joint positions and velocities, actuator commands, object poses, the
+    measured state a request carries."""
+    return {"qpos": env.data.qpos.copy(), "qvel": env.data.qvel.copy(), "ctrl": env.data.ctrl.copy(),
+            "objects": env.object_poses().copy(), "state": env.state().copy()}
+
+
+def replayed_states(task, plan, steps):
+    """{step: sim_state} of a fresh env replaying `plan` open-loop from reset(0) (MuJoCo is deterministic)."""
+    env = make_env(task)
+    env.reset(0)
+    out = {}
+    for t, a in enumerate(plan[:max(steps)]):
+        env.step(a)
+        if t + 1 in steps:
+            out[t + 1] = sim_state(env)
+    env.close()
+    return out
+
+
+class QueryRecorder:
+    """A policy's infer that records the env's step at every query."""
+
+    def __init__(self, env, infer):
+        self.env, self._infer, self.steps = env, infer, []
+
+    def infer(self, obs):
+        self.steps.append(self.env.t)
+        return self._infer(obs)
+
+
+class StateRecordingEnv(env_lib.AlohaSimEnv):
+    """Records sim_state at the given steps as an episode passes them (before the step's action)."""
+
+    def __init__(self, config, steps):
+        super().__init__(config)
+        self.record_at, self.recorded = set(steps), {}
+
+    def step(self, action):
+        if self.t in self.record_at:
+            self.recorded[self.t] = sim_state(self)
+        return super().step(action)
+
+
 @pytest.mark.parametrize("task,switches", [("transfer_cube", [150, 250]), ("insertion", [180])])
 def test_takeover_from_the_experts_own_states_succeeds(task, switches):
     env = make_env(task)
@@ -59,12 +103,65 @@ def test_takeover_from_the_experts_own_states_succeeds(task, switches):
     driver = PlanDriver({env.config.task_prompt: plan}, k=10)
     snaps = takeover.drive(env, driver.infer, 0, switches, 10, None)
     assert sorted(snaps) == switches
+    reference = replayed_states(task, plan, switches)
     for step in switches:
         ep = takeover.run_takeover(env, snaps[step])
         assert ep.success, (task, step, ep.max_reward)
-        # Only the expert's part is recorded, to the step cap; it starts at the snapshot's state.
+        # Only the expert's part is recorded, to the step cap; it starts at the driver's state there.
         assert len(ep.actions) == env.config.max_steps - step
-        np.testing.assert_array_equal(ep.states[0], snaps[step].observation["state"])
+        np.testing.assert_array_equal(ep.states[0], reference[step]["state"])
+        # Restoring from elsewhere (the env is at the cap now) puts the simulator itself back: its physical
+        # state and the objects' poses equal those of a fresh env that replayed the plan to this step.
+        takeover.restore(env, snaps[step])
+        assert env.t == step
+        for name, value in sim_state(env).items():
+            np.testing.assert_array_equal(value, reference[step][name], err_msg=f"{task} {step} {name}")
+
+
+@pytest.mark.parametrize("temporal_ensemble", [None, 0.01])
+def test_drive_queries_and_snapshots_where_evaluation_goes(temporal_ensemble):
+    """Switch steps that are not multiples of k: drive queries at 0, k, 2k, ... as evaluate.run_episode
+    does (a re-query at a switch would shift every later query), and its snapshots hold the states
+    run_episode's rollout of the same policy passes through."""
+    from priorvla_jax.sim import evaluate
+
+    k, switches = 25, [60, 130]
+    env = make_env("transfer_cube")
+    plan = expert_plan(env, "transfer_cube", 0)
+    driving = QueryRecorder(env, PlanDriver({env.config.task_prompt: plan}, k).infer)
+    snaps = takeover.drive(env, driving.infer, 0, switches, k, temporal_ensemble)
+    assert sorted(snaps) == switches and driving.steps == [0, 25, 50, 75, 100, 125]
+
+    ref_env = StateRecordingEnv(env.config, switches)
+    evaluating = QueryRecorder(ref_env, PlanDriver({env.config.task_prompt: plan}, k).infer)
+    evaluate.run_episode(ref_env, evaluating.infer, "transfer_cube", "easy", 0, k,
+                         temporal_ensemble=temporal_ensemble)
+    ref_env.close()
+    assert driving.steps == evaluating.steps[:len(driving.steps)]
+    for step in switches:
+        takeover.restore(env, snaps[step])
+        assert snaps[step].t == step
+        for name, value in sim_state(env).items():
+            np.testing.assert_array_equal(value, ref_env.recorded[step][name], err_msg=f"{step} {name}")
+        np.testing.assert_array_equal(snaps[step].observation["state"], ref_env.recorded[step]["state"])
+
+
+def test_a_takeover_that_drops_the_cube_is_not_a_success(monkeypatch):
+    """Success is the top reward at the episode's end (the cube still held, lifted), not at any step: an
+    expert part that completes the handover and then opens the left gripper is dropped, not kept."""
+    env = make_env("transfer_cube")
+    plan = expert_plan(env, "transfer_cube", 0)
+    snap = takeover.drive(env, PlanDriver({env.config.task_prompt: plan}, k=10).infer, 0, [0], 10, None)[0]
+    env.reset(0)
+    first = next(t for t, a in enumerate(plan) if env.step(a).success)  # the handover completes here
+    dropped = plan.copy()
+    dropped[first + 20:, 6] = 1.0  # then the left gripper opens: the cube falls back onto the table
+    monkeypatch.setattr(takeover, "finish", lambda env, grippers: dropped[env.t:])
+    ep = takeover.run_takeover(env, snap)
+    assert ep.max_reward == env_lib.MAX_REWARD and not ep.success
+    monkeypatch.setattr(takeover, "finish", lambda env, grippers: plan[env.t:])  # held to the end: kept
+    ep = takeover.run_takeover(env, snap)
+    assert ep.success and len(ep.actions) == env.config.max_steps
 
 
 def test_takeover_picks_from_scratch_after_a_driver_that_never_moved():
@@ -196,7 +293,7 @@ def test_cube_handover_feedback():
     assert np.linalg.norm(out) == pytest.approx(far.LIMIT)
 
 
-def test_takeover_dataset_staging_contents_and_resume(tmp_path, monkeypatch, capsys):
+def test_takeover_dataset_staging_contents_and_resume(tmp_path, monkeypatch, capsys, assert_dataset_holds):
     from priorvla_jax.serving import policy as policy_lib
 
     env = make_env("transfer_cube")
@@ -211,7 +308,7 @@ def test_takeover_dataset_staging_contents_and_resume(tmp_path, monkeypatch, cap
     (ckpt / "params").mkdir(parents=True)
     root = tmp_path / "takeover"
     kwargs = dict(checkpoint=str(ckpt), tasks=("transfer_cube",), seeds_per_task=1, start_seed=1000,
-                  switches=(180, 320), temporal_ensemble=None, height=32, width=32, cameras=("cam_high",),
+                  switches=(180, 320), temporal_ensemble=None, height=24, width=32, cameras=("cam_high",),
                   mode="easy", progress=False)
     takeover_demos.generate(root, **kwargs)
     staging = root.parent / "takeover.staging"
@@ -220,6 +317,8 @@ def test_takeover_dataset_staging_contents_and_resume(tmp_path, monkeypatch, cap
     assert record["policy_reached"] == [180] and record["takeovers"]["180"]["success"]
     info = json.loads((root / "meta" / "info.json").read_text())
     assert info["total_episodes"] == 1 and info["total_frames"] == 400 - 180
+    takeover_file = staging / "transfer_cube_seed_0000001000_from_180.npz"
+    assert_dataset_holds(root, [takeover_file], ("cam_high",), "priorvla/aloha_sim_takeover")
     # Killed before writing: the rerun rebuilds from the staged takeovers, driving nothing.
     import shutil
 
@@ -230,18 +329,25 @@ def test_takeover_dataset_staging_contents_and_resume(tmp_path, monkeypatch, cap
     assert json.loads((root / "meta" / "info.json").read_text())["total_frames"] == info["total_frames"]
     with pytest.raises(ValueError, match="other settings"):
         takeover_demos.generate(root, **{**kwargs, "switches": (100,)})
-    # With a demos dataset: its staged successes come first (failures, staged without pixels, do not).
+    # With a demos dataset: its staged successes come first (failures, staged without pixels, do not). The
+    # demo here is another episode of the same shapes: the takeover's last 50 frames under another prompt.
     from priorvla_jax.sim import demos
 
     demo_staging = demos.staging_dir(tmp_path / "demos")
     demo_staging.mkdir()
-    shutil.copy(staging / "transfer_cube_seed_0000001000_from_180.npz", demo_staging / "transfer_cube_seed_0000000000.npz")
+    with np.load(takeover_file) as z:
+        np.savez(demo_staging / "transfer_cube_seed_0000000000.npz", states=z["states"][-50:],
+                 actions=z["actions"][-50:], image_cam_high=z["image_cam_high"][-50:], success=True,
+                 prompt="Hand the cube to the left arm.")
     np.savez(demo_staging / "transfer_cube_seed_0000000001.npz", success=False)
     both = tmp_path / "both"
     driver.queries = {}  # a new staging folder: the seed is driven again from its start
     takeover_demos.generate(both, **kwargs, with_demos=str(tmp_path / "demos"))
     info = json.loads((both / "meta" / "info.json").read_text())
-    assert info["total_episodes"] == 2 and info["total_frames"] == 2 * (400 - 180)
+    assert info["total_episodes"] == 2 and info["total_frames"] == 50 + 400 - 180
+    assert_dataset_holds(both, [demo_staging / "transfer_cube_seed_0000000000.npz",
+                                both.parent / "both.staging" / takeover_file.name], ("cam_high",),
+                         "priorvla/aloha_sim_takeover")
     with pytest.raises(ValueError, match="tasks must be among"):
         takeover_demos.generate(tmp_path / "x", **{**kwargs, "tasks": ("transfer_cube_mirrored",)})
     with pytest.raises(FileNotFoundError, match="no policy at"):

@@ -227,20 +227,28 @@ def restore(env: env_lib.AlohaSimEnv, snap: Snapshot) -> dict:
 
 def drive(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], seed: int, switches: list[int], k: int,
           temporal_ensemble: float | None) -> dict[int, Snapshot]:
-    """Runs the policy from reset(seed) (query, execute k actions of each chunk or ensembled, as
-    evaluate.run_episode) and snapshots the env at each of `switches` (sorted steps) it reaches before the
-    episode ends. A switch at 0 is the reset state."""
+    """Runs the policy from reset(seed) exactly as evaluate.run_episode does (queries at steps 0, k, 2k, ...,
+    k actions of each chunk executed, own or ensembled) and snapshots the env at each of `switches` it
+    reaches before the episode ends, mid-chunk or not. A switch at 0 is the reset state.
+
+    A switch never causes a query: the snapshots are states of the rollout evaluation itself produces
+    (a re-query at a switch step would shift every later query off evaluation's grid)."""
     from priorvla_jax.sim.evaluate import check_actions, to_execute
 
     obs = env.reset(seed)
     grippers = (0.0, 0.0)  # experts start closed: the start pose's fingers
     snaps: dict[int, Snapshot] = {}
     todo = sorted(switches)
+
+    def take_due() -> None:
+        while todo and todo[0] <= env.t:
+            step = todo.pop(0)
+            if step == env.t:  # a step already passed (a negative one) is never reached
+                snaps[step] = snapshot(env, grippers, obs)
+
     chunks: list[tuple[int, np.ndarray]] = []
+    take_due()
     while todo:
-        if env.t == todo[0]:
-            snaps[todo.pop(0)] = snapshot(env, grippers, obs)
-            continue
         reply = check_actions(infer(obs), k, f"{env.config.task} seed {seed}")
         actions, chunks = to_execute(reply, chunks, env.t, k, temporal_ensemble)
         for action in actions:
@@ -248,14 +256,19 @@ def drive(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], seed: int, sw
             obs, grippers = result.observation, (float(action[6]), float(action[13]))
             if result.done:
                 return snaps
-            if todo and env.t == todo[0]:
-                break
+            take_due()
+            if not todo:  # every switch taken: the rest of the rollout is not needed
+                return snaps
     return snaps
 
 
 def run_takeover(env: env_lib.AlohaSimEnv, snap: Snapshot) -> experts.Episode:
     """From a snapshot, the re-planned expert finishes the episode; records its part (every request seen
-    and action taken from the snapshot's step on) to the step cap, as the demos are."""
+    and action taken from the snapshot's step on) to the step cap, as the demos are.
+
+    Its success is the top reward at the last step: the task still done at the end (the cube held, lifted;
+    the peg in), since the recorded part runs past the first top reward, and a takeover that completes the
+    handover then drops the cube would teach the drop."""
     obs = restore(env, snap)
     actions = finish(env, snap.grippers)
     states, images, taken = [], {c: [] for c in env.config.cameras}, []
@@ -266,7 +279,7 @@ def run_takeover(env: env_lib.AlohaSimEnv, snap: Snapshot) -> experts.Episode:
             images[c].append(img)
         taken.append(a)
         res = env.step(a)
-        obs, success = res.observation, success or res.success
+        obs, success = res.observation, res.success
         if env.t >= env.config.max_steps:  # as the demos, recorded to the step cap (the arms' retreat too)
             break
     return experts.Episode(seed=int(env.seed), states=np.stack(states), actions=np.stack(taken),
