@@ -40,11 +40,39 @@ def test_insertion_expert_succeeds(make_env, mode):
         assert ep.success, (mode, seed, ep.max_reward)
 
 
-def test_expert_plan_is_deterministic():
-    from priorvla_jax.sim import scenes
+# Run in a fresh interpreter: the Hard scene of seed 4 and both tasks' whole plans, saved to argv[1].
+_FRESH_PLANS = """
+import sys
+import numpy as np
+from priorvla_jax.sim import env as env_lib, experts, scenes
+plans = {}
+for task in ("transfer_cube", "insertion"):
+    env = env_lib.AlohaSimEnv(env_lib.SimConfig(task=task, cameras=(), scene=scenes.SceneConfig(mode="hard")))
+    env.reset(4)
+    plans[task] = experts.plan(task, 4, env.scene)
+np.savez(sys.argv[1], **plans)
+"""
 
-    s = scenes.sample_scene(scenes.SceneConfig(mode="hard"), 4, np.zeros((1, 2)))
-    np.testing.assert_array_equal(experts.plan("transfer_cube", 4, s, 50), experts.plan("transfer_cube", 4, s, 50))
+
+def test_expert_plan_is_the_same_in_a_fresh_process(make_env, tmp_path):
+    """The plans of a fresh interpreter (another hash seed, nothing cached, no earlier episodes) equal this
+    process's bit for bit, after it has run other plans: demos are staged by worker processes and reruns,
+    and a kept seed must be the same episode in every one."""
+    import os
+    import subprocess
+    import sys
+
+    hash_seed = "1" if os.environ.get("PYTHONHASHSEED") == "2" else "2"
+    out = tmp_path / "plans.npz"
+    subprocess.run([sys.executable, "-c", _FRESH_PLANS, str(out)], check=True, timeout=300,
+                   env={**os.environ, "PYTHONHASHSEED": hash_seed, "MUJOCO_GL": "egl"})
+    with np.load(out) as fresh:
+        for task in ("transfer_cube", "insertion"):
+            env = make_env(task=task, mode="hard", cameras=())
+            env.reset(3)
+            experts.plan(task, 3, env.scene)  # other work first: no state may carry over to the next plan
+            env.reset(4)
+            np.testing.assert_array_equal(experts.plan(task, 4, env.scene), fresh[task], err_msg=task)
 
 
 def test_expert_starts_at_the_env_start_pose_without_a_jump(make_env):
