@@ -1,0 +1,172 @@
+"""The Meta-World env: seeded layouts, Meta-World's own success, upright images, Hard scenes that change
+appearance only, from disjoint pools."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from priorvla_jax.sim import scenes as aloha_scenes
+from priorvla_jax.sim.metaworld import env as env_lib
+from priorvla_jax.sim.metaworld import experts, scenes, tasks
+
+SIZE = 48
+
+
+def make(task="drawer-open", mode="easy", pool="train", cameras=("corner",), **kw):
+    return env_lib.MetaWorldEnv(env_lib.MetaWorldConfig(task=task, cameras=cameras, height=SIZE, width=SIZE,
+                                                        scene=scenes.SceneConfig(mode=mode, pool=pool), **kw))
+
+
+def test_seeded_resets_reproduce_and_differ():
+    env, other = make(), make()
+    try:
+        a = env.reset(3)
+        full_a = env.full_obs.copy()
+        env.reset(4)
+        assert np.abs(env.full_obs[4:] - full_a[4:]).max() > 0.01  # another layout (object / goal)
+        b = env.reset(3)  # the same env, after another episode
+        np.testing.assert_array_equal(env.full_obs, full_a)
+        np.testing.assert_array_equal(a["images"]["corner"], b["images"]["corner"])
+        c = other.reset(3)  # a fresh env
+        np.testing.assert_array_equal(other.full_obs, full_a)
+        np.testing.assert_array_equal(a["images"]["corner"], c["images"]["corner"])
+    finally:
+        env.close()
+        other.close()
+
+
+def test_request_carries_images_and_proprioception_only():
+    env = make(cameras=("corner", "gripper"))
+    try:
+        obs = env.reset(0)
+        assert set(obs) == {"state", "images", "prompt"}
+        assert obs["state"].shape == (4,) and obs["state"].dtype == np.float32
+        np.testing.assert_allclose(obs["state"][:3], env.data.body("hand").xpos, atol=0.02)  # the hand, not the goal
+        assert {k: v.shape for k, v in obs["images"].items()} == {"corner": (3, SIZE, SIZE), "gripper": (3, SIZE, SIZE)}
+        assert obs["prompt"] == tasks.prompt("drawer-open") == "Open a drawer."
+    finally:
+        env.close()
+
+
+def test_success_is_metaworlds_own():
+    """Our episode's success flag per step equals info["success"] of a separately built Meta-World env
+    driven with the same actions from the same layout."""
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+    env = make(cameras=())
+    ref = ALL_V3_ENVIRONMENTS["drawer-open-v3"]()
+    ref._partially_observable, ref._freeze_rand_vec, ref.seeded_rand_vec, ref._set_task_called = False, False, True, True
+    ref._set_task_inner()
+    try:
+        env.reset(7)
+        ref.seed(7)
+        ref_obs, _ = ref.reset()
+        np.testing.assert_allclose(env.full_obs, ref_obs)
+        expert = experts.make_expert("drawer-open")
+        ours, theirs = [], []
+        for _ in range(150):
+            a = experts.expert_action(expert, env.full_obs)
+            res = env.step(a)
+            _, _, _, _, info = ref.step(a)
+            ours.append(res.success)
+            theirs.append(bool(info["success"]))
+            if res.done:
+                break
+        assert ours == theirs and ours[-1] and not any(ours[:-1])
+        assert res.done and env.max_reward == 1
+    finally:
+        env.close()
+        ref.close()
+
+
+def test_corner_images_are_upright():
+    """The background (no geom) is at the top of an upright corner view and the floor at the bottom:
+    segmentation renders of the same camera, flipped as the env flips the colour images."""
+    env = make()
+    try:
+        env.reset(0)
+        seg = mujoco.Renderer(env.model, SIZE, SIZE)
+        seg.enable_segmentation_rendering()
+        seg.update_scene(env.data, camera="corner")
+        ids = seg.render()[::-1, ::-1, 0]
+        seg.close()
+        floor = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        rows = np.arange(SIZE)[:, None] * np.ones((1, SIZE))
+        assert rows[ids == -1].mean() < SIZE / 2 < rows[ids == floor].mean()
+        # And the colour image is that orientation: the raw render flipped in both axes.
+        raw = mujoco.Renderer(env.model, SIZE, SIZE)
+        raw.update_scene(env.data, camera="corner")
+        np.testing.assert_array_equal(env.render()["corner"].transpose(1, 2, 0), raw.render()[::-1, ::-1])
+        raw.close()
+    finally:
+        env.close()
+
+
+def test_hard_changes_appearance_not_physics():
+    easy, hard = make(cameras=("corner",)), make(mode="hard", cameras=("corner",))
+    try:
+        for seed in (0, 1):  # the second Hard episode runs on a recompiled model
+            a, b = easy.reset(seed), hard.reset(seed)
+            assert np.abs(a["images"]["corner"].astype(int) - b["images"]["corner"]).mean() > 10
+            expert = experts.make_expert("drawer-open")
+            for _ in range(40):
+                act = experts.expert_action(expert, easy.full_obs)
+                easy.step(act)
+                hard.step(act)
+            np.testing.assert_array_equal(easy.full_obs, hard.full_obs)
+            np.testing.assert_array_equal(easy.data.qpos, hard.data.qpos)
+        assert hard.model.nbody == easy.model.nbody + len(hard.scene.distractors)
+    finally:
+        easy.close()
+        hard.close()
+
+
+def test_hard_scenes_draw_from_disjoint_pools():
+    train = [scenes.sample_scene(scenes.SceneConfig(mode="hard", pool="train"), s) for s in range(40)]
+    evals = [scenes.sample_scene(scenes.SceneConfig(mode="hard", pool="eval"), s) for s in range(40)]
+    for attr in ("texture", "colour_set", "light"):
+        assert not {getattr(s, attr) for s in train} & {getattr(s, attr) for s in evals}, attr
+    assert not {d.shape for s in train for d in s.distractors} & {d.shape for s in evals for d in s.distractors}
+    assert {s.texture for s in train} <= set(aloha_scenes.TEXTURES["train"])
+    assert len({s.colour_set for s in train}) > 1 and all(1 <= len(s.distractors) <= 5 for s in train + evals)
+    # A scene is a function of the seed.
+    assert scenes.sample_scene(scenes.SceneConfig(mode="hard"), 5) == train[5]
+
+
+def test_model_change_at_init_is_only_the_mocap_welds():
+    """A Hard episode swaps in a recompiled model: Meta-World's __init__ changes the compiled model in the
+    weld data only, which the swap redoes (any other change would be lost on the swap)."""
+    from priorvla_jax.sim.metaworld.env import _task_class
+
+    for task in ("drawer-open", "door-open", "plate-slide-side"):
+        env = _task_class(task)()
+        fresh = scenes.build_model(env.fullpath, scenes.SceneSample("easy", "train"))
+        changed = [f for f in dir(fresh) if not f.startswith("_") and isinstance(getattr(fresh, f), np.ndarray)
+                   and getattr(fresh, f).dtype.kind in "fi" and not np.array_equal(getattr(env.model, f), getattr(fresh, f))]
+        assert changed == ["eq_data"], (task, changed)
+        env.close()
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ValueError, match="unknown Meta-World task 'drawer-open-v3'"):
+        env_lib.MetaWorldConfig(task="drawer-open-v3")
+    with pytest.raises(ValueError, match="cameras"):
+        env_lib.MetaWorldConfig(cameras=("corner4",))
+    with pytest.raises(ValueError, match="max_steps"):
+        env_lib.MetaWorldConfig(max_steps=501)
+    env = make(cameras=())
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step(np.zeros(4))
+    env.reset(0)
+    with pytest.raises(ValueError, match=r"finite \[4\]"):
+        env.step(np.zeros(14))
+    env.close()
+
+
+def test_base_tasks_are_ml45_train_tasks():
+    split = tasks.ml45_split()
+    assert len(split["train"]) == 45 and len(split["test"]) == 5
+    assert set(tasks.BASE_TASKS) <= set(split["train"]) and not set(tasks.BASE_TASKS) & set(split["test"])
+    assert len(tasks.BASE_TASKS) >= 20
