@@ -11,11 +11,11 @@ The registry imports this package at its first lookup, so no caller needs to imp
 
 from __future__ import annotations
 
-from policies import aloha, droid, libero
+from policies import aloha, droid, libero, metaworld
 from priorvla_jax.data import policy_base
 from priorvla_jax.data.policy_base import PolicySpec
 
-_MODULES = {"libero": libero, "aloha": aloha, "droid": droid}  # name -> module with `make_policy(**options)`
+_MODULES = {"libero": libero, "aloha": aloha, "droid": droid, "metaworld": metaworld}  # name -> module with `make_policy(**options)`
 POLICY_NAMES: tuple[str, ...] = tuple(_MODULES)
 
 for _name, _module in _MODULES.items():

@@ -47,6 +47,22 @@ MODEL_CONFIGS: dict[str, Pi05Config] = {
         image_resolution=(112, 112),
         remat="none",
     ),
+    # The Meta-World base (pretrained on the CPU, shipped in pretrained/pi05_mw_base): the ALOHA base's
+    # 4-layer experts, one 112x112 camera in 16-pixel patches (49 tokens: the goals and handles span a few
+    # pixels), H = 16 (0.2 s at Meta-World's 80 Hz; its experts finish in 30-160 steps), 64 prompt tokens
+    # hold "Task: ..., State: <4 bins>;\nAction: " of any of the 50 tasks' sentences for any state (<= 56).
+    "pi05_mw": Pi05Config(
+        paligemma_variant="sim",
+        action_expert_variant="sim_expert",
+        siglip_variant="sim/16",
+        vocab_size=512,
+        dtype="float32",
+        action_horizon=16,
+        max_token_len=64,
+        camera_keys=("base_0_rgb",),
+        image_resolution=(112, 112),
+        remat="none",
+    ),
 }
 
 

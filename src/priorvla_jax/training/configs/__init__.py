@@ -5,7 +5,8 @@
     robotwin.py    RoboTwin 2.0 tasks in three data regimes, the ablations
     real_robot.py  templates for a robot of your own
     tiny.py        tiny CPU configs (tests, benchmarks)
-    sim.py         the simulated-ALOHA base and its adaptations (the main job)
+    sim.py         the simulated-ALOHA base and its adaptations
+    metaworld.py   the Meta-World base and its adaptations to held-out tasks
 
 Importing this package registers them all; `priorvla_jax.training.config` is the usual way in.
 """
@@ -13,6 +14,7 @@ Importing this package registers them all; `priorvla_jax.training.config` is the
 from priorvla_jax.training.configs import (  # noqa: F401  (register)
     base,  # noqa: F401  (first: the registry)
     libero,
+    metaworld,
     real_robot,
     robotwin,
     sim,
