@@ -23,8 +23,9 @@ class StubServer:
     then per request {"actions": [horizon, 14], "policy_timing", "server_timing"}. `reply(i, request)` makes the
     actions of the i-th request (global count); returning a str sends a text (error) frame."""
 
-    def __init__(self, reply, horizon: int = 10):
+    def __init__(self, reply, horizon: int = 10, metadata: dict | None = None):
         self.reply, self.horizon = reply, horizon
+        self.metadata = {"stub": True, "action_horizon": horizon, **(metadata or {})}
         self.requests: list[dict] = []
         self.connections = 0
         self._loop = asyncio.new_event_loop()
@@ -47,7 +48,7 @@ class StubServer:
 
     async def _handle(self, ws):
         self.connections += 1
-        await ws.send(msgpack_numpy.packb({"stub": True, "action_horizon": self.horizon}))
+        await ws.send(msgpack_numpy.packb(self.metadata))
         async for frame in ws:
             request = msgpack_numpy.unpackb(frame)
             self.requests.append(request)
@@ -72,8 +73,8 @@ class StubServer:
 def stub():
     servers = []
 
-    def make(reply, horizon: int = 10):
-        servers.append(StubServer(reply, horizon))
+    def make(reply, horizon: int = 10, metadata: dict | None = None):
+        servers.append(StubServer(reply, horizon, metadata))
         return servers[-1]
 
     yield make

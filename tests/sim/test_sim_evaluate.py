@@ -24,7 +24,7 @@ def zeros(i, request):
 def config_for(server, out_dir, **kw):
     base = dict(host="127.0.0.1", port=server.port, out_dir=str(out_dir), height=SIZE, width=SIZE,
                 connect_timeout=10.0)
-    return ev.EvalConfig(**{**base, **kw})
+    return ev.EvalConfig(**{**base, **kw}).resolved()
 
 
 # --- Wilson interval ---
@@ -196,11 +196,20 @@ def test_truncated_log_line_is_rerun(tmp_path):
 
 
 def test_config_errors():
-    config = ev.EvalConfig()
-    assert config.execute_steps == 15 and config.host == "127.0.0.1"
-    assert config.sim_config("hard", "insertion").scene == scenes.SceneConfig(mode="hard", pool="eval")
+    # Unset settings resolve to the policy's, then to the benchmark's (the shipped ALOHA models' 112 px, k = 25).
+    config = ev.EvalConfig().resolved()
+    assert (config.benchmark, config.execute_steps, config.height, config.host) == ("aloha", 25, 112, "127.0.0.1")
+    assert ev.EvalConfig().resolved({"execute_steps": 10, "height": 64}).execute_steps == 10
+    assert ev.EvalConfig(execute_steps=3).resolved({"execute_steps": 10}).execute_steps == 3
+    env = config.env("insertion", "hard")
+    assert env.config.scene == scenes.SceneConfig(mode="hard", pool="eval")
+    env.close()
     with pytest.raises(ValueError, match="tasks"):
-        ev.EvalConfig(tasks=("stack",))
+        ev.EvalConfig(benchmark="aloha", tasks=("stack",))
+    with pytest.raises(ValueError, match="tasks must be distinct metaworld tasks"):  # checked once it is known
+        ev.EvalConfig(tasks=("transfer_cube",)).resolved({"benchmark": "metaworld"})
+    with pytest.raises(ValueError, match="benchmark"):
+        ev.EvalConfig(benchmark="robosuite")
     with pytest.raises(ValueError, match="modes"):
         ev.EvalConfig(modes=("medium",))
     with pytest.raises(ValueError, match="execute_steps"):
@@ -208,8 +217,8 @@ def test_config_errors():
     with pytest.raises(ValueError, match="temporal_ensemble"):
         ev.EvalConfig(temporal_ensemble=-0.1)
     # Settings written before temporal ensembling existed still resume: the key appears only when it is set.
-    assert "temporal_ensemble" not in ev.EvalConfig().settings()
-    assert ev.EvalConfig(temporal_ensemble=0.01).settings()["temporal_ensemble"] == 0.01
+    assert "temporal_ensemble" not in ev.EvalConfig().resolved().settings()
+    assert ev.EvalConfig(temporal_ensemble=0.01).resolved().settings()["temporal_ensemble"] == 0.01
     with pytest.raises(ValueError, match="seeds"):
         ev.EvalConfig(seeds=(1, 1))
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 import dataclasses
 import functools
+import json
 import logging
 import pathlib
 import threading
@@ -70,6 +71,22 @@ def _compiled_sampler(model_spec, num_steps: int):
     return model, jax.jit(sample)
 
 
+def evaluation_settings(config_name: str, checkpoint_dir: str | pathlib.Path) -> dict:
+    """The closed-loop settings a checkpoint's made.json recommends ("evaluation": benchmark, actions executed
+    per query, ensembling, image size, cameras, episode cap), from the checkpoint folder's made.json or, for a
+    training step folder of a config adapted from a shipped base, the base's; {} when neither has any."""
+    from priorvla_jax.training.config import get_config
+
+    base_dir = get_config(config_name).data.base_checkpoint_dir
+    for folder in (pathlib.Path(checkpoint_dir), *([pathlib.Path(base_dir)] if base_dir else [])):
+        made = folder / "made.json"
+        if made.is_file():
+            settings = json.loads(made.read_text()).get("evaluation")
+            if isinstance(settings, dict):
+                return settings
+    return {}
+
+
 class Policy:
     """Config + parameters + norm stats -> `infer(request)`. Thread-safe; batches with `infer_batch`.
 
@@ -83,6 +100,8 @@ class Policy:
       seed: seeds the generator that draws a noise seed for requests without `noise_seed`.
       batch_sizes: batch sizes to compile (micro-batches are padded up to the next one). (1,) by default.
       warmup: compile and run every batch size once now, so the first request is not slow.
+      evaluation: closed-loop settings the policy recommends (made.json's "evaluation"), sent in the
+        metadata frame so that evaluation clients need no flags.
     """
 
     def __init__(
@@ -97,6 +116,7 @@ class Policy:
         seed: int = 0,
         batch_sizes: Sequence[int] = (1,),
         warmup: bool = True,
+        evaluation: Mapping[str, Any] | None = None,
     ) -> None:
         if num_steps < 1:
             raise ValueError(f"num_steps must be >= 1, got {num_steps}")
@@ -117,6 +137,7 @@ class Policy:
         self._inputs = compose(input_transforms(pipeline, repack=None))
         self._outputs = compose(output_transforms(pipeline))
         self.num_steps = int(num_steps)
+        self.evaluation = dict(evaluation) if evaluation else None
         self.model, self._sample = _compiled_sampler(train_config.model, self.num_steps)
         self.base_config = base = train_config.base
         self.model_action_dim = base.action_dim
@@ -164,6 +185,7 @@ class Policy:
                 f"norm stats not found at {stats_file}: a checkpoint directory must hold "
                 f"assets/{train_config.data.resolved_asset_id()}/norm_stats.json next to params/"
             )
+        kwargs.setdefault("evaluation", evaluation_settings(config_name, checkpoint_dir))
         return cls(train_config, params, load_norm_stats(stats_file), **kwargs)
 
     @property
@@ -183,6 +205,7 @@ class Policy:
             "default_prompt": self.default_prompt,
             "num_steps": self.num_steps,
             **{k: list(v) if isinstance(v, tuple) else v for k, v in self.policy_spec.metadata},
+            **({"evaluation": self.evaluation} if self.evaluation else {}),
         }
 
     def warmup(self) -> None:

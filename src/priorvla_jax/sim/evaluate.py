@@ -1,17 +1,24 @@
-"""Closed-loop evaluation of a served policy in the simulated ALOHA tasks, over openpi's websocket protocol.
+"""Closed-loop evaluation of a served policy in a simulated benchmark, over openpi's websocket protocol.
 
-Any server speaking the protocol works (ours, openpi's): the client connects, reads the metadata frame, then
-per query sends an `aloha` request from `AlohaSimEnv` and gets `{"actions": [H, 14], ...}` back. It executes
-the first `execute_steps` (k) actions of each chunk, then queries again (the paper executes 15 of 50), or,
-with `temporal_ensemble` m (ACT's temporal ensembling), executes per step the weighted mean of what every
-chunk still covering that step predicted for it, the i-th oldest weighted exp(-m i).
+One core for every benchmark of `sim/benchmarks.py`: simulated ALOHA (TransferCube / Insertion, the
+default) and Meta-World (`benchmark="metaworld"`). Any server speaking the protocol works (ours, openpi's):
+the client connects, reads the metadata frame, then per query sends the benchmark's request (an `aloha` or
+`metaworld` one, from the benchmark's env) and gets `{"actions": [H, action_dim], ...}` back. It executes
+the first `execute_steps` (k) actions of each chunk, then queries again, or, with `temporal_ensemble` m
+(ACT's temporal ensembling), executes per step the weighted mean of what every chunk still covering that
+step predicted for it, the i-th oldest weighted exp(-m i).
+
+The evaluation settings (benchmark, k, ensembling, episode cap, image size, cameras) the user passes come
+first; the unset ones are the policy's own (the "evaluation" of its made.json, which the server sends in its
+metadata), then the benchmark's defaults. A folder being resumed keeps its recorded settings.
 
 Episodes are (task, mode, seed): every seed of `seeds` runs in every scene mode (easy; hard with the `eval`
 appearance pool) for every task. The output folder holds
   episodes.jsonl      one line per finished episode, appended as it finishes (the run is resumable: finished
                       (task, mode, seed) episodes are not rerun)
   settings.json       the settings that define the episodes; a rerun with other settings is refused
-  results.json        per episode and per task x mode: n, successes, rate, 95% Wilson score interval
+  results.json        per episode, per task x mode (and per difficulty group x mode where the benchmark has
+                      groups): n, successes, rate, 95% Wilson score interval
   success_rates.png   bar plot of the rates with the Wilson intervals as error bars
   videos/             optional rollout videos (mp4, needs `imageio-ffmpeg`)
 
@@ -30,15 +37,17 @@ from typing import Any
 
 import numpy as np
 
-from priorvla_jax.sim import env as env_lib
-from priorvla_jax.sim import scenes
-from priorvla_jax.sim.episode_log import append_record, check_settings, load_records
+from priorvla_jax.sim import benchmarks, scenes
+from priorvla_jax.sim.env import check_seed
+from priorvla_jax.sim.episode_log import SETTINGS_FILE, append_record, check_settings, load_records
 from priorvla_jax.sim.media import plot_success_rates, video_support, write_video
-from priorvla_jax.sim.stats import summarize
+from priorvla_jax.sim.stats import summarize, summarize_groups
 
 MODES = ("easy", "hard")
 RESULTS_FILE = "results.json"
 PLOT_FILE = "success_rates.png"
+# The settings a policy may recommend (made.json's "evaluation"); unset fields of EvalConfig take them.
+POLICY_SETTINGS = ("execute_steps", "temporal_ensemble", "max_steps", "height", "width", "cameras")
 
 
 class EvaluationError(RuntimeError):
@@ -47,97 +56,144 @@ class EvaluationError(RuntimeError):
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """Closed-loop evaluation of a served policy on the simulated ALOHA tasks.
+    """Closed-loop evaluation of a served policy on a simulated benchmark.
 
     Attributes:
+        benchmark: "aloha" or "metaworld"; None: the policy's (its made.json / server metadata), else "aloha".
         host: the policy server's host (default 127.0.0.1) or, with port None, a full ws:// URI.
         port: the policy server's port.
         api_key: sent as `Authorization: Api-Key ...` when set.
         out_dir: where results, the resume log, the plot and videos go.
-        tasks: any of "transfer_cube", "insertion" (the base's) and "transfer_cube_mirrored" (downstream).
+        tasks: the benchmark's task names (ALOHA: transfer_cube, insertion, transfer_cube_mirrored; Meta-World:
+            its 50, without "-v3"); None: the shipped base's tasks.
         modes: any of "easy", "hard"; Hard draws from `hard_pool` (the held-out "eval" pool by default).
         seeds: episode seeds, run in every task x mode.
-        execute_steps: k, actions executed from each returned chunk before querying again.
+        execute_steps: k, actions executed from each returned chunk before querying again; None: the policy's.
         temporal_ensemble: ACT's temporal ensembling weight m (ACT: 0.01 with k = 1): each executed action is
             the mean of the overlapping chunks' predictions for that step, the i-th oldest weighted
-            exp(-m i); None executes each chunk's own first k actions.
-        max_steps: episode cap (400 steps = 8 s at 50 Hz, as ACT and LeRobot evaluate these tasks).
-        height: image height of every camera sent to the policy.
-        width: image width of every camera sent to the policy.
-        cameras: which of cam_high, cam_left_wrist, cam_right_wrist to send.
+            exp(-m i); None: the policy's (which may be none: each chunk's own first k actions).
+        max_steps: episode cap; None: the policy's, else the benchmark's (ALOHA 400, Meta-World 200).
+        height: image height of every camera sent to the policy; None: the policy's.
+        width: image width of every camera sent to the policy; None: the policy's.
+        cameras: which cameras to send (ALOHA: cam_high, cam_left_wrist, cam_right_wrist; Meta-World: corner,
+            gripper, ...); None: the policy's.
         hard_pool: appearance pool of Hard ("eval": held out from the train-pool demos).
         prompt: task prompt; None = the task's default.
         save_videos: write one mp4 per episode (of `video_camera`); needs imageio-ffmpeg.
-        video_camera: the camera recorded in the videos (any of the three, sent to the policy or not).
+        video_camera: the camera recorded in the videos (sent to the policy or not); None: the benchmark's.
         video_size: (height, width) the videos are rendered at, apart from the policy's images (None: theirs).
         connect_timeout: seconds to wait for the server to accept connections.
         checkpoint: evaluate the policy at this folder (params/ and assets/: an export or a training step
             folder) in this process instead of a server; host and port are then unused.
-        policy_config: the config the checkpoint was trained with (with `checkpoint`).
+        policy_config: the config the checkpoint was trained with (with `checkpoint`); None: the
+            benchmark's base config.
         num_denoise_steps: Euler steps of the flow-matching sampler (with `checkpoint`; the server's default).
     """
 
+    benchmark: str | None = None
     host: str = "127.0.0.1"
     port: int | None = 8000
     api_key: str | None = None
     out_dir: str = "eval_results"
-    tasks: tuple[str, ...] = scenes.BASE_TASKS
+    tasks: tuple[str, ...] | None = None
     modes: tuple[str, ...] = MODES
     seeds: tuple[int, ...] = tuple(range(10_000, 10_050))
-    execute_steps: int = 15
+    execute_steps: int | None = None
     temporal_ensemble: float | None = None
-    max_steps: int = env_lib.MAX_STEPS
-    height: int = 224
-    width: int = 224
-    cameras: tuple[str, ...] = tuple(env_lib.CAMERAS)
+    max_steps: int | None = None
+    height: int | None = None
+    width: int | None = None
+    cameras: tuple[str, ...] | None = None
     hard_pool: scenes.Pool = "eval"
     prompt: str | None = None
     save_videos: bool = False
-    video_camera: str = "cam_high"
+    video_camera: str | None = None
     video_size: tuple[int, int] | None = (240, 320)
     connect_timeout: float = 300.0
     checkpoint: str | None = None
-    policy_config: str = "pi05_sim_base"
+    policy_config: str | None = None
     num_denoise_steps: int = 10
 
     def __post_init__(self):
-        bad_tasks = [t for t in self.tasks if t not in scenes.TASKS]
-        if not self.tasks or bad_tasks or len(set(self.tasks)) != len(self.tasks):
-            raise ValueError(f"EvalConfig.tasks must be distinct names from {scenes.TASKS}, got {self.tasks}")
+        if self.benchmark is not None and self.benchmark not in benchmarks.NAMES:
+            raise ValueError(f"EvalConfig.benchmark must be one of {benchmarks.NAMES}, got {self.benchmark!r}")
         bad_modes = [m for m in self.modes if m not in MODES]
         if not self.modes or bad_modes or len(set(self.modes)) != len(self.modes):
             raise ValueError(f"EvalConfig.modes must be distinct names from {MODES}, got {self.modes}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"EvalConfig.seeds must be a non-empty list of distinct seeds, got {self.seeds}")
         for s in self.seeds:
-            env_lib.check_seed(s)
-        if self.execute_steps < 1:
+            check_seed(s)
+        if self.execute_steps is not None and self.execute_steps < 1:
             raise ValueError(f"EvalConfig.execute_steps must be positive, got {self.execute_steps}")
         if self.temporal_ensemble is not None and not (np.isfinite(self.temporal_ensemble) and self.temporal_ensemble >= 0):
             raise ValueError(f"EvalConfig.temporal_ensemble must be None or a finite m >= 0, got {self.temporal_ensemble}")
-        if self.save_videos and self.video_size is None and self.video_camera not in self.cameras:
-            raise ValueError(f"EvalConfig.video_camera {self.video_camera!r} is not among the cameras {self.cameras}"
-                             " (set video_size to render it apart)")
-        if self.video_camera not in env_lib.CAMERAS:
-            raise ValueError(f"EvalConfig.video_camera {self.video_camera!r} is not a camera: {list(env_lib.CAMERAS)}")
         if self.checkpoint is not None and not (pathlib.Path(self.checkpoint) / "params").is_dir():
             raise FileNotFoundError(f"EvalConfig.checkpoint: no params/ in {self.checkpoint} (expected an export of "
-                                    "scripts/pretrain_sim_base.py or a training checkpoint's step folder)")
-        self.sim_config("easy", self.tasks[0])  # validates cameras, image size, max_steps, pool
+                                    "scripts/pretrain_*_base.py or a training checkpoint's step folder)")
+        if self.benchmark is not None:
+            bench = self.bench
+            bad_tasks = [t for t in self.tasks or () if t not in bench.tasks]
+            if self.tasks is not None and (not self.tasks or bad_tasks or len(set(self.tasks)) != len(self.tasks)):
+                raise ValueError(f"EvalConfig.tasks must be distinct {bench.name} tasks from {bench.tasks}, got {self.tasks}")
+            if self.video_camera is not None and self.video_camera not in bench.cameras:
+                raise ValueError(f"EvalConfig.video_camera {self.video_camera!r} is not a {bench.name} camera: "
+                                 f"{list(bench.cameras)}")
+            bad_cams = [c for c in self.cameras or () if c not in bench.cameras]
+            if self.cameras is not None and (bad_cams or len(set(self.cameras)) != len(self.cameras)):
+                raise ValueError(f"EvalConfig.cameras must be distinct {bench.name} cameras from {bench.cameras}, "
+                                 f"got {self.cameras}")
+        if self.resolved_fields_set:
+            if self.save_videos and self.video_size is None and self.video_camera not in self.cameras:
+                raise ValueError(f"EvalConfig.video_camera {self.video_camera!r} is not among the cameras "
+                                 f"{self.cameras} (set video_size to render it apart)")
+            self.env(self.tasks[0], "easy").close()  # validates cameras, image size, max_steps, pool
 
-    def sim_config(self, mode: str, task: str) -> env_lib.SimConfig:
-        return env_lib.SimConfig(task=task, cameras=tuple(self.cameras), height=self.height, width=self.width,
-                                 scene=scenes.SceneConfig(mode=mode, pool=self.hard_pool), max_steps=self.max_steps,
-                                 prompt=self.prompt)
+    @property
+    def bench(self) -> benchmarks.Benchmark:
+        return benchmarks.get(self.benchmark or "aloha")
+
+    @property
+    def resolved_fields_set(self) -> bool:
+        return (self.benchmark is not None and self.tasks is not None and self.video_camera is not None
+                and self.policy_config is not None and all(
+                    getattr(self, f) is not None for f in POLICY_SETTINGS if f != "temporal_ensemble"))
+
+    def resolved(self, policy_settings: dict | None = None) -> EvalConfig:
+        """Every unset field filled: the policy's recommended settings first, then the benchmark's defaults."""
+        policy_settings = dict(policy_settings or {})
+        benchmark = self.benchmark or policy_settings.get("benchmark") or "aloha"
+        bench = benchmarks.get(benchmark)
+        if policy_settings.get("benchmark", benchmark) != benchmark:
+            policy_settings = {}  # another benchmark's settings say nothing about this one
+        fill = {}
+        for f in POLICY_SETTINGS:
+            if getattr(self, f) is None:
+                value = policy_settings.get(f, bench.defaults[f]) if f != "temporal_ensemble" else policy_settings.get(f)
+                fill[f] = tuple(value) if f == "cameras" else value
+        return dataclasses.replace(
+            self, benchmark=benchmark, tasks=self.tasks or bench.base_tasks,
+            video_camera=self.video_camera or bench.video_camera,
+            policy_config=self.policy_config or policy_settings.get("policy_config") or bench.policy_config, **fill)
+
+    def env(self, task: str, mode: str):
+        """The benchmark's env for one (task, mode) of this evaluation (resolved settings)."""
+        return self.bench.make_env(task, mode, self.hard_pool, self.cameras, self.height, self.width, self.max_steps,
+                                   self.prompt)
 
     def settings(self) -> dict[str, Any]:
-        """What defines an episode's outcome (besides the policy); must match on resume."""
+        """What defines an episode's outcome (besides the policy); must match on resume (resolved settings)."""
+        if not self.resolved_fields_set:
+            raise ValueError("EvalConfig.settings() needs resolved settings: call resolved() first")
         ensemble = {} if self.temporal_ensemble is None else {"temporal_ensemble": self.temporal_ensemble}
         if self.checkpoint is not None:  # the policy too, when it is known: a rerun may not mix two
             ensemble["checkpoint"] = str(pathlib.Path(self.checkpoint).resolve())
             ensemble["policy_config"], ensemble["num_denoise_steps"] = self.policy_config, self.num_denoise_steps
-        return {"execute_steps": self.execute_steps, **ensemble, "max_steps": self.max_steps, "height": self.height,
-                "width": self.width, "cameras": list(self.cameras), "hard_pool": self.hard_pool, "prompt": self.prompt}
+        # ALOHA folders written before there were benchmarks have no "benchmark" key; they still resume.
+        bench = {} if self.benchmark == "aloha" else {"benchmark": self.benchmark}
+        return {**bench, "execute_steps": self.execute_steps, **ensemble, "max_steps": self.max_steps,
+                "height": self.height, "width": self.width, "cameras": list(self.cameras), "hard_pool": self.hard_pool,
+                "prompt": self.prompt}
 
     def episodes(self) -> list[tuple[str, str, int]]:
         return [(t, m, int(s)) for t in self.tasks for m in self.modes for s in self.seeds]
@@ -148,14 +204,14 @@ def episode_name(task: str, mode: str, seed: int) -> str:
     return f"{task}/{mode}/seed {seed}"
 
 
-def check_actions(reply: Any, k: int, name: str) -> np.ndarray:
-    """The actions [H, 14] of a reply (H >= k), or an EvaluationError naming the episode."""
+def check_actions(reply: Any, k: int, name: str, action_dim: int = 14) -> np.ndarray:
+    """The actions [H, action_dim] of a reply (H >= k), or an EvaluationError naming the episode."""
     if not isinstance(reply, dict) or "actions" not in reply:
         keys = sorted(reply) if isinstance(reply, dict) else type(reply).__name__
         raise EvaluationError(f"episode {name}: reply has no 'actions' (got {keys})")
     actions = np.asarray(reply["actions"])
-    if actions.ndim != 2 or actions.shape[1] != 14:
-        raise EvaluationError(f"episode {name}: expected actions [H, 14], got shape {actions.shape}")
+    if actions.ndim != 2 or actions.shape[1] != action_dim:
+        raise EvaluationError(f"episode {name}: expected actions [H, {action_dim}], got shape {actions.shape}")
     if actions.shape[0] < k:
         raise EvaluationError(f"episode {name}: the server returned {actions.shape[0]} actions per chunk, "
                               f"fewer than execute_steps={k}")
@@ -165,7 +221,7 @@ def check_actions(reply: Any, k: int, name: str) -> np.ndarray:
     return actions
 
 
-def _frame(env: env_lib.AlohaSimEnv, obs: dict, camera: str, size: tuple[int, int] | None) -> np.ndarray:
+def _frame(env, obs: dict, camera: str, size: tuple[int, int] | None) -> np.ndarray:
     if size is None:
         return np.ascontiguousarray(obs["images"][camera].transpose(1, 2, 0))
     return env.render_view(camera, *size)
@@ -193,12 +249,13 @@ def to_execute(actions: np.ndarray, chunks: list[tuple[int, np.ndarray]], t: int
     return ensembled(chunks, t, k, temporal_ensemble), chunks
 
 
-def run_episode(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], task: str, mode: str, seed: int,
-                k: int, video_camera: str | None = None, video_size: tuple[int, int] | None = None,
-                temporal_ensemble: float | None = None) -> tuple[dict, list[np.ndarray]]:
+def run_episode(env, infer: Callable[[dict], dict], task: str, mode: str, seed: int, k: int,
+                video_camera: str | None = None, video_size: tuple[int, int] | None = None,
+                temporal_ensemble: float | None = None, action_dim: int = 14) -> tuple[dict, list[np.ndarray]]:
     """Runs one closed-loop episode: query, execute k actions (each chunk's own, or ensembled over the
     chunks covering each step), repeat until success or the step cap. Returns the episode record and (if
-    video_camera) the frames [H, W, 3] of every step, at video_size (None: the policy's images)."""
+    video_camera) the frames [H, W, 3] of every step, at video_size (None: the policy's images).
+    env: any benchmark's env (reset(seed) -> request, step(action) -> StepResult, t, max_reward)."""
     name = episode_name(task, mode, seed)
     obs = env.reset(seed)
     frames = [] if video_camera is None else [_frame(env, obs, video_camera, video_size)]
@@ -210,7 +267,7 @@ def run_episode(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], task: s
         except Exception as err:  # ServerError (text frame), closed connection, ...
             raise EvaluationError(f"episode {name}: query {queries + 1} failed: {err}") from err
         queries += 1
-        actions, chunks = to_execute(check_actions(reply, k, name), chunks, env.t, k, temporal_ensemble)
+        actions, chunks = to_execute(check_actions(reply, k, name, action_dim), chunks, env.t, k, temporal_ensemble)
         for action in actions:
             result = env.step(action)
             obs = result.observation
@@ -225,10 +282,13 @@ def run_episode(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], task: s
 
 # --- the whole evaluation ---
 def write_results(config: EvalConfig, records: dict, out_dir: pathlib.Path, metadata: Any = None) -> dict:
+    bench = config.bench
     episodes = [records[key] for key in config.episodes() if key in records]
-    summary = summarize(episodes, config.tasks, config.modes)
+    summary = summarize(episodes, config.tasks, config.modes, bench.max_reward)
     results = {"settings": config.settings(), "seeds": list(config.seeds), "server_metadata": metadata,
                "summary": summary, "episodes": episodes}
+    if bench.group is not None:
+        results["groups"] = summarize_groups(episodes, config.modes, bench.group)
     tmp = out_dir / (RESULTS_FILE + ".tmp")
     tmp.write_text(json.dumps(results, indent=1, default=str))
     tmp.replace(out_dir / RESULTS_FILE)
@@ -243,6 +303,12 @@ def recorded_metadata(out_dir: pathlib.Path) -> Any:
     return json.loads(path.read_text()).get("server_metadata") if path.is_file() else None
 
 
+def recorded_settings(out_dir: pathlib.Path) -> dict | None:
+    """The settings a folder's episodes were run with (None for a new folder)."""
+    path = out_dir / SETTINGS_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
 def _connect(config: EvalConfig):
     from priorvla_jax.serving.client import WebsocketClient
 
@@ -252,6 +318,23 @@ def _connect(config: EvalConfig):
     except Exception as err:
         where = config.host if config.port is None else f"{config.host}:{config.port}"
         raise EvaluationError(f"cannot connect to the policy server at {where}: {err}") from err
+
+
+def policy_settings(metadata: Any) -> dict:
+    """The evaluation settings a policy recommends: its metadata's "evaluation" (made.json's), else none."""
+    settings = metadata.get("evaluation") if isinstance(metadata, dict) else None
+    return dict(settings) if isinstance(settings, dict) else {}
+
+
+def checkpoint_settings(config: EvalConfig) -> dict:
+    """An in-process checkpoint's config (the user's, else its made.json's, else the benchmark's base config)
+    and the evaluation settings its made.json (or its base's) recommends."""
+    from priorvla_jax.serving.policy import evaluation_settings
+
+    made = pathlib.Path(config.checkpoint) / "made.json"
+    own = json.loads(made.read_text()) if made.is_file() else {}
+    name = config.policy_config or own.get("config") or benchmarks.get(config.benchmark or "aloha").policy_config
+    return {"policy_config": name, **evaluation_settings(name, config.checkpoint)}
 
 
 def evaluate(
@@ -264,47 +347,65 @@ def evaluate(
     at `host`/`port`; the requests and replies are the same dicts the websocket carries. Without it,
     `config.checkpoint` (if set) is loaded as such a policy.
 
+    Unset settings are resolved (EvalConfig.resolved) from the folder's recorded settings when it is being
+    resumed, else from the policy: `metadata`, the checkpoint's made.json, or the server's metadata frame.
     With nothing left to run, no policy is asked for its metadata: results.json keeps the one recorded
     by the run that ran the episodes (unless `metadata` is given).
     """
     out_dir = pathlib.Path(config.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    check_settings(out_dir, config.settings())
-    records = load_records(out_dir)
-    pending = [key for key in config.episodes() if key not in records]
-    video_camera = config.video_camera if config.save_videos else None
-    if video_camera is not None and (why := video_support()) is not None:
-        log(f"warning: {why}; no videos will be written")
-        video_camera = None
-    log(f"{len(config.episodes()) - len(pending)} episodes already done, {len(pending)} to run")
-    if not pending and metadata is None:
-        metadata = recorded_metadata(out_dir)
-    if pending and infer is None and config.checkpoint is not None:
-        from priorvla_jax.serving.policy import Policy
-
-        policy = Policy.from_checkpoint(config.policy_config, config.checkpoint, param_dtype="float32",
-                                        num_steps=config.num_denoise_steps)
-        infer, metadata = policy.infer, {**policy.metadata, "checkpoint": config.settings()["checkpoint"]}
-    if pending and infer is not None:
-        _run_pending(config, infer, pending, records, out_dir, video_camera, log)
-    elif pending:
+    client = None
+    recorded = recorded_settings(out_dir)
+    if recorded is not None:  # a folder being resumed: its own settings, unless the user's differ (refused below)
+        config = config.resolved({"benchmark": "aloha", **recorded})
+    elif metadata is not None or infer is not None:
+        config = config.resolved(policy_settings(metadata))
+    elif config.checkpoint is not None:
+        config = config.resolved(checkpoint_settings(config))
+    else:
         client = _connect(config)
         metadata = client.get_server_metadata()
-        try:
-            _run_pending(config, client.infer, pending, records, out_dir, video_camera, log)
-        finally:
+        config = config.resolved(policy_settings(metadata))
+    try:
+        config = dataclasses.replace(config)  # re-validate with every setting known
+        check_settings(out_dir, config.settings())
+        records = load_records(out_dir)
+        pending = [key for key in config.episodes() if key not in records]
+        video_camera = config.video_camera if config.save_videos else None
+        if video_camera is not None and (why := video_support()) is not None:
+            log(f"warning: {why}; no videos will be written")
+            video_camera = None
+        log(f"{config.bench.name}: {len(config.episodes()) - len(pending)} episodes already done, {len(pending)} to run "
+            f"(k = {config.execute_steps}, ensemble {config.temporal_ensemble}, {config.height}x{config.width}, "
+            f"cameras {list(config.cameras)}, cap {config.max_steps})")
+        if not pending and metadata is None:
+            metadata = recorded_metadata(out_dir)
+        if pending and infer is None and client is None and config.checkpoint is not None:
+            from priorvla_jax.serving.policy import Policy
+
+            policy = Policy.from_checkpoint(config.policy_config, config.checkpoint, param_dtype="float32",
+                                            num_steps=config.num_denoise_steps)
+            infer, metadata = policy.infer, {**policy.metadata, "checkpoint": config.settings()["checkpoint"]}
+        if pending and infer is None and client is None:
+            client = _connect(config)
+            metadata = client.get_server_metadata()
+        if pending:
+            _run_pending(config, infer or client.infer, pending, records, out_dir, video_camera, log)
+    finally:
+        if client is not None:
             client.close()
     return write_results(config, records, out_dir, metadata)
 
 
 def _run_pending(config, infer, pending, records, out_dir, video_camera, log) -> None:
-    envs: dict[tuple[str, str], env_lib.AlohaSimEnv] = {}
+    envs: dict[tuple[str, str], Any] = {}
     try:
         for task, mode, seed in pending:
             if (task, mode) not in envs:
-                envs[(task, mode)] = env_lib.AlohaSimEnv(config.sim_config(mode, task))
+                envs[(task, mode)] = config.env(task, mode)
             record, frames = run_episode(envs[(task, mode)], infer, task, mode, seed, config.execute_steps,
-                                         video_camera, config.video_size, config.temporal_ensemble)
+                                         video_camera, config.video_size, config.temporal_ensemble,
+                                         config.bench.action_dim)
             if video_camera is not None:
                 write_video(out_dir / "videos" / f"{task}_{mode}_seed{seed}.mp4", frames)
             append_record(out_dir, record)

@@ -24,9 +24,11 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
     return low, high
 
 
-def summarize(records: Iterable[dict], tasks: Iterable[str], modes: Iterable[str]) -> list[dict]:
+def summarize(records: Iterable[dict], tasks: Iterable[str], modes: Iterable[str],
+              max_reward: int = env_lib.MAX_REWARD) -> list[dict]:
     """Per task x mode (in the given order): n, successes, rate, Wilson low / high, and partial progress:
-    reached[r] = episodes whose highest reward was at least r (gym-aloha's ladder, r = 1..4)."""
+    reached[r] = episodes whose highest reward was at least r (the env's ladder, r = 1..max_reward: gym-aloha's
+    1..4; Meta-World's success is its only rung)."""
     records = list(records)
     out = []
     for task in tasks:
@@ -36,7 +38,29 @@ def summarize(records: Iterable[dict], tasks: Iterable[str], modes: Iterable[str
                 continue
             n, k = len(group), sum(bool(r["success"]) for r in group)
             low, high = wilson_interval(k, n)
-            reached = {str(r): sum(int(e["max_reward"]) >= r for e in group) for r in range(1, env_lib.MAX_REWARD + 1)}
+            reached = {str(r): sum(int(e["max_reward"]) >= r for e in group) for r in range(1, max_reward + 1)}
             out.append({"task": task, "mode": mode, "n": n, "successes": k, "rate": k / n,
                         "wilson_low": low, "wilson_high": high, "reached": reached})
+    return out
+
+
+def summarize_groups(records: Iterable[dict], modes: Iterable[str], group_of) -> list[dict]:
+    """Per difficulty group x mode (groups in first-seen task order): the episodes of its tasks pooled, with
+    n, successes, rate, Wilson low / high and the tasks it holds."""
+    records = list(records)
+    groups: dict[str, list[str]] = {}
+    for r in records:
+        tasks = groups.setdefault(group_of(r["task"]), [])
+        if r["task"] not in tasks:
+            tasks.append(r["task"])
+    out = []
+    for group, tasks in groups.items():
+        for mode in modes:
+            pool = [r for r in records if r["task"] in tasks and r["mode"] == mode]
+            if not pool:
+                continue
+            n, k = len(pool), sum(bool(r["success"]) for r in pool)
+            low, high = wilson_interval(k, n)
+            out.append({"group": group, "mode": mode, "tasks": tasks, "n": n, "successes": k, "rate": k / n,
+                        "wilson_low": low, "wilson_high": high})
     return out

@@ -1,0 +1,87 @@
+"""The evaluation client on Meta-World: the expert's actions replayed chunk by chunk by a stub server reach
+Meta-World's success; the settings come from the server's metadata; results carry per-group rows."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from priorvla_jax.sim import evaluate as ev
+from priorvla_jax.sim.metaworld import env as env_lib
+from priorvla_jax.sim.metaworld import experts, scenes, tasks
+
+SIZE = 48
+H = 8
+
+
+def expert_actions(task: str, seed: int, mode: str) -> np.ndarray:
+    """The expert's actions [T, 4] in episode (task, mode, seed), up to its first success."""
+    env = env_lib.MetaWorldEnv(env_lib.MetaWorldConfig(task=task, cameras=(), scene=scenes.SceneConfig(mode=mode, pool="eval")))
+    try:
+        ep = experts.run_expert(env, seed, extra_steps=0)
+    finally:
+        env.close()
+    assert ep.success
+    return ep.actions
+
+
+def test_expert_replay_succeeds_through_the_client(stub, tmp_path):
+    """Open-loop replay of the expert's actions (the env is deterministic given the seed): success exactly
+    where the expert succeeded, in Easy and in Hard (eval pool), k actions executed per query."""
+    task, seeds, k = "button-press-topdown", (10_000, 10_001), 5
+    plans = {(m, s): expert_actions(task, s, m) for m in ("easy", "hard") for s in seeds}
+    order = [(m, s) for m in ("easy", "hard") for s in seeds]  # evaluation order: task, mode, seed
+    counts = {key: 0 for key in order}
+    state = {"episode": 0}
+
+    def reply(i, request):
+        # Episodes run in order and each ends at its success, after ceil(len(plan) / k) queries.
+        key = order[state["episode"]]
+        q = counts[key]
+        if q * k >= len(plans[key]):  # the previous episode is over: move to the next one
+            state["episode"] += 1
+            key = order[state["episode"]]
+            q = counts[key]
+        counts[key] += 1
+        plan = plans[key]
+        chunk = plan[q * k: q * k + H]
+        return np.concatenate([chunk, np.zeros((H - len(chunk), 4), np.float32)]).astype(np.float32)
+
+    settings = {"benchmark": "metaworld", "execute_steps": k, "max_steps": 150, "height": SIZE, "width": SIZE,
+                "cameras": ["corner"]}
+    server = stub(reply, horizon=H, metadata={"evaluation": settings})
+    config = ev.EvalConfig(port=server.port, out_dir=str(tmp_path), tasks=(task,), seeds=seeds, connect_timeout=10.0,
+                           save_videos=True, video_size=(64, 80))
+    results = ev.evaluate(config, log=lambda _: None)
+    assert results["settings"] == {**settings, "hard_pool": "eval", "prompt": None}
+    req = server.requests[0]
+    assert set(req) == {"state", "images", "prompt"} and req["state"].shape == (4,)
+    assert {c: v.shape for c, v in req["images"].items()} == {"corner": (3, SIZE, SIZE)}
+    assert req["prompt"] == tasks.prompt(task)
+    for e in results["episodes"]:
+        assert e["success"] and e["steps"] == len(plans[(e["mode"], e["seed"])]), e
+        assert e["queries"] == -(-e["steps"] // k)
+    assert [(r["mode"], r["successes"], r["n"]) for r in results["summary"]] == [("easy", 2, 2), ("hard", 2, 2)]
+    assert results["summary"][0]["reached"] == {"1": 2}
+    assert results["groups"] == [
+        {"group": "easy", "mode": m, "tasks": [task], "n": 2, "successes": 2, "rate": 1.0,
+         "wilson_low": results["summary"][0]["wilson_low"], "wilson_high": 1.0} for m in ("easy", "hard")]
+    assert sorted(p.name for p in (tmp_path / "videos").iterdir()) == [
+        f"{task}_{m}_seed{s}.mp4" for m in ("easy", "hard") for s in seeds]
+    # A rerun resumes from the folder's own settings without any server.
+    before = json.loads((tmp_path / ev.RESULTS_FILE).read_text())
+    ev.evaluate(ev.EvalConfig(port=1, out_dir=str(tmp_path), tasks=(task,), seeds=seeds), log=lambda _: None)
+    assert json.loads((tmp_path / ev.RESULTS_FILE).read_text()) == before
+
+
+def test_wrong_action_size_is_an_error_naming_the_episode(stub, tmp_path):
+    server = stub(lambda i, r: np.zeros((H, 14), np.float32), horizon=H)
+    config = ev.EvalConfig(benchmark="metaworld", port=server.port, out_dir=str(tmp_path), tasks=("drawer-open",),
+                           modes=("easy",), seeds=(1,), height=SIZE, width=SIZE, connect_timeout=10.0)
+    try:
+        ev.evaluate(config, log=lambda _: None)
+    except ev.EvaluationError as err:
+        assert "drawer-open/easy/seed 1" in str(err) and "[H, 4]" in str(err)
+    else:
+        raise AssertionError("a 14-D reply on Meta-World must fail")
