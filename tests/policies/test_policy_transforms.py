@@ -250,7 +250,8 @@ def test_the_first_lookup_registers_the_shipped_policies_in_a_fresh_interpreter(
         "assert 'policies' not in sys.modules, sorted(m for m in sys.modules if m.startswith('policies'))\n"
         "from priorvla_jax.data import policy_base\n"
         "assert policy_base.make_policy('aloha', adapt_to_pi=False).name == 'aloha'\n"
-        "assert list(policy_base.registered_policies()) == ['libero', 'aloha', 'droid']\n"
+        "import policies\n"
+        "assert set(policies.POLICY_NAMES) <= set(policy_base.registered_policies()), policies.POLICY_NAMES\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr

@@ -75,7 +75,7 @@ _SHIPPED_POLICIES_PACKAGE = "policies"
 
 
 def _register_shipped_policies() -> None:
-    """Imports `policies`, which registers libero, aloha and droid (a no-op after the first call)."""
+    """Imports `policies`, which registers every module in it (a no-op after the first call)."""
     try:
         importlib.import_module(_SHIPPED_POLICIES_PACKAGE)
     except ModuleNotFoundError as err:
