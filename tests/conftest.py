@@ -119,28 +119,44 @@ def tiny_dataset(lerobot_root):
     )
 
 
+def write_lerobot_dataset(root: pathlib.Path, repo_id: str, fps: int, features: dict, episodes) -> pathlib.Path:
+    """A LeRobot v3.0 dataset written with lerobot's own API; `episodes`: per episode, its frame dicts."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset.create(repo_id, fps=fps, features=features, root=root, use_videos=False)
+    for frames in episodes:
+        for frame in frames:
+            ds.add_frame(frame)
+        ds.save_episode()
+    ds.finalize()
+    return root
+
+
+@pytest.fixture(scope="session")
+def lerobot_writer():
+    """`write_lerobot_dataset`, for tests that need a dataset of another layout than `lerobot_root`'s."""
+    return write_lerobot_dataset
+
+
 @pytest.fixture(scope="session")
 def lerobot_root(tmp_path_factory) -> pathlib.Path:
     """4 episodes (lengths 12, 3, 20, 7; the 3-frame one is shorter than H=5), two image cameras."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    import numpy as np
-
     root = tmp_path_factory.mktemp("lerobot") / "tiny_libero"
     features = {
         **{k: {"dtype": "image", "shape": s, "names": ["height", "width", "channels"]} for k, s in IMAGE_SHAPES.items()},
         "observation.state": {"dtype": "float32", "shape": (8,), "names": None},
         "action": {"dtype": "float32", "shape": (7,), "names": None},
     }
-    ds = LeRobotDataset.create("test/tiny_libero", fps=FPS, features=features, root=root, use_videos=False)
     rng = np.random.default_rng(0)
-    for ep, (length, task) in enumerate(EPISODES):
+
+    def frames(ep: int, length: int, task: str):
         for t in range(length):
-            ds.add_frame({
+            yield {
                 **{k: rng.integers(0, 256, s, dtype=np.uint8) for k, s in IMAGE_SHAPES.items()},
                 "observation.state": rng.normal(size=8).astype(np.float32),
                 "action": np.array([action_value(ep, t, d) for d in range(7)], np.float32),
                 "task": task,
-            })
-        ds.save_episode()
-    ds.finalize()
-    return root
+            }
+
+    episodes = (frames(ep, length, task) for ep, (length, task) in enumerate(EPISODES))
+    return write_lerobot_dataset(root, "test/tiny_libero", FPS, features, episodes)

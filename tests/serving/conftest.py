@@ -51,11 +51,12 @@ GOLDEN_TO_SERVER = {
 
 
 class ServerProcess:
-    """A `serve_policy.py` subprocess; its log goes to a file (shown when something fails)."""
+    """A `serve_policy.py` subprocess; its log goes to a file (shown when something fails). It runs in `cwd`
+    (a relative checkpoint path is relative to it)."""
 
     def __init__(self, name: str, config: str, checkpoint: pathlib.Path, args: list[str], log_dir: pathlib.Path,
-                 stop_signal: int, api_key: str | None = None):
-        self.name, self.config, self.api_key, self.stop_signal = name, config, api_key, stop_signal
+                 stop_signal: int, api_key: str | None = None, cwd: pathlib.Path = REPO_ROOT):
+        self.name, self.config, self.api_key, self.stop_signal, self.cwd = name, config, api_key, stop_signal, cwd
         self.log_path = log_dir / f"server_{name}.log"
         self.cmd = [sys.executable, str(REPO_ROOT / "serve_policy.py"), "--config", config, "--checkpoint",
                     str(checkpoint), "--host", "127.0.0.1", "--port", "0", *args]
@@ -68,7 +69,7 @@ class ServerProcess:
     def start(self, env: dict[str, str]) -> None:
         self._log = open(self.log_path, "wb")
         self.proc = subprocess.Popen(
-            self.cmd, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO_ROOT, env=env
+            self.cmd, stdout=self._log, stderr=subprocess.STDOUT, cwd=self.cwd, env=env
         )
 
     def _poll_port(self) -> int | None:

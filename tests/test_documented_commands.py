@@ -1,0 +1,310 @@
+"""Every command a user can type works from a fresh shell, outside the repository.
+
+Each entry point (the scripts, train.py, serve_policy.py, the `python -m` modules) runs as a subprocess in a
+fresh interpreter, in a temporary folder outside the repository, without PYTHONPATH: it finds the project
+and its robot policies only as installed, with nothing imported for it first. Every one answers --help;
+the commands that make and use a model also run for real, on inputs made here, one feeding the next:
+
+    a tiny simulated-ALOHA LeRobot dataset at data/tiny_aloha_sim (priorvla_tiny's default root)
+    python -m priorvla_jax.data.compute_norm_stats --root ... --policy aloha   (issue 28's command)
+    python -m priorvla_jax.data.compute_norm_stats --config priorvla_tiny      (the stats train.py reads)
+    python train.py priorvla_tiny ... (2 steps)
+    python serve_policy.py on the checkpoint it wrote: /healthz and one request over openpi's protocol
+    python examples/serving_client.py and python scripts/evaluate.py (one short episode) against it
+
+ENTRY_POINTS lists the entry points once: a command in README.md or docs/*.md whose script or module is
+not in it, or a script of the repository that is not, fails the test.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import os
+import pathlib
+import re
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tests.serving.conftest import ServerProcess
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+DOCS = (REPO_ROOT / "README.md", *sorted((REPO_ROOT / "docs").glob("*.md")))
+
+# Every entry point (a script's path in the repository, or a `-m` module) -> the test below that runs it for
+# real, besides its --help (None: --help only).
+ENTRY_POINTS: dict[str, str | None] = {
+    "priorvla_jax.data.compute_norm_stats": "test_compute_norm_stats_root_and_policy",
+    "train.py": "test_train_py_two_steps",
+    "serve_policy.py": "test_serve_policy_healthz_and_one_request",
+    "scripts/evaluate.py": "test_evaluate_one_short_episode",
+    "examples/serving_client.py": "test_serving_client_example",
+    "priorvla_jax.data.tiny_tokenizer": None,
+    "priorvla_jax.summary": None,
+    "scripts/benchmark_data.py": None,
+    "scripts/benchmark_model.py": None,
+    "scripts/benchmark_serving.py": None,
+    "scripts/benchmark_training.py": None,
+    "scripts/expert_success.py": None,
+    "scripts/generate_demos.py": None,
+    "scripts/generate_takeover_demos.py": None,
+    "scripts/metaworld_demos.py": None,
+    "scripts/pretrain_mw_base.py": None,
+    "scripts/pretrain_sim_base.py": None,
+    "scripts/probe_sim_policy.py": None,
+    "scripts/quickstart.py": None,
+    "scripts/render_mask.py": None,
+    "scripts/sim_benchmark.py": None,
+    "scripts/tiny_checkpoint.py": None,
+    "scripts/upsample_run.py": None,
+}
+# Packages whose `python -m` commands are this project's (the docs also show pytest's, venv's, lerobot's).
+OWN_PACKAGES = ("priorvla_jax", "policies")
+# `python`, `python3`, `.venv/bin/python` followed by `-m module` or `path/to/script.py`.
+COMMAND = re.compile(
+    r"(?<![\w.-])(?:\S*/)?python(?:3(?:\.\d+)?)?\s+(?:-m\s+(?P<module>[\w.]+)|(?P<script>[\w./-]+\.py)\b)"
+)
+# XLA's CPU compiler at its lowest optimisation level: these runs check that the commands work, not their
+# speed, and train.py's step compiles in ~12 s instead of ~50 s on 2 cores.
+FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+TIMEOUT_S = 600
+TINY_CONFIG = "priorvla_tiny"
+ASSET_ID = "trossen"  # priorvla_tiny's policy (aloha) keeps its stats under assets/trossen/
+IMAGE_SIZE = 56  # priorvla_tiny's model input size
+CAMERAS = ("cam_high", "cam_left_wrist", "cam_right_wrist")
+
+
+# --- which entry points exist, and which the docs use ---
+
+
+def documented_entry_points() -> dict[str, list[str]]:
+    """{entry point: ["README.md:12", ...]} of the commands the README and docs/ show (this project's)."""
+    found: dict[str, list[str]] = {}
+    for doc in DOCS:
+        for n, line in enumerate(doc.read_text().splitlines(), 1):
+            for match in COMMAND.finditer(line):
+                module, script = match.group("module"), match.group("script")
+                if module is not None and module.split(".")[0] not in OWN_PACKAGES:
+                    continue
+                found.setdefault(module or script, []).append(f"{doc.relative_to(REPO_ROOT)}:{n}")
+    return found
+
+
+def repository_entry_points() -> set[str]:
+    """The scripts a user can run (top level, scripts/, examples/) and the modules with a `__main__` block."""
+    scripts = {p for pattern in ("*.py", "scripts/*.py", "examples/*.py") for p in REPO_ROOT.glob(pattern)}
+    modules = {
+        ".".join(p.relative_to(root).with_suffix("").parts)
+        for root in (REPO_ROOT / "src", REPO_ROOT)
+        for package in OWN_PACKAGES
+        for p in (root / package).rglob("*.py")
+        if 'if __name__ == "__main__":' in p.read_text()
+    }
+    return {str(p.relative_to(REPO_ROOT)) for p in scripts} | modules
+
+
+def test_every_documented_command_is_covered():
+    documented = documented_entry_points()
+    assert {"train.py", "serve_policy.py", "priorvla_jax.data.compute_norm_stats"} <= set(documented), (
+        f"the docs' command lines were not found (did the pattern break?): {sorted(documented)}"
+    )
+    missing = {entry: where for entry, where in documented.items() if entry not in ENTRY_POINTS}
+    assert not missing, f"documented commands this test does not run; add them to ENTRY_POINTS: {missing}"
+    scripts = {entry: where for entry, where in documented.items() if entry.endswith(".py")}
+    gone = {entry: where for entry, where in scripts.items() if not (REPO_ROOT / entry).is_file()}
+    assert not gone, f"the docs run scripts that do not exist: {gone}"
+
+
+def test_every_entry_point_of_the_repository_is_covered():
+    entry_points = repository_entry_points()
+    uncovered, gone = sorted(entry_points - set(ENTRY_POINTS)), sorted(set(ENTRY_POINTS) - entry_points)
+    assert not uncovered, f"entry points this test does not run; add them to ENTRY_POINTS: {uncovered}"
+    assert not gone, f"ENTRY_POINTS lists entry points the repository does not have: {gone}"
+    fake = {entry: test for entry, test in ENTRY_POINTS.items() if test is not None and test not in globals()}
+    assert not fake, f"ENTRY_POINTS names tests that do not exist: {fake}"
+
+
+# --- running commands as a user would ---
+
+
+@pytest.fixture(scope="module")
+def user_env(tmp_path_factory) -> dict[str, str]:
+    """This environment without PYTHONPATH (the project is found as installed), compiling fast, headless.
+
+    Where the environment writes no bytecode (PYTHONDONTWRITEBYTECODE), each of the ~30 fresh interpreters
+    would compile torch's, lerobot's and JAX's sources again (~10 s each): they share one bytecode cache in
+    a temporary folder instead (PYTHONPYCACHEPREFIX), which writes nothing into the venv or the repository.
+    """
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    if env.pop("PYTHONDONTWRITEBYTECODE", None):
+        env["PYTHONPYCACHEPREFIX"] = str(tmp_path_factory.mktemp("pycache"))
+    env["XLA_FLAGS"] = " ".join(filter(None, (env.get("XLA_FLAGS"), FAST_COMPILE_FLAGS)))
+    env.setdefault("MUJOCO_GL", "egl")  # docs/sim.md: headless rendering
+    return env
+
+
+def command_line(entry: str, *args: str) -> list[str]:
+    """`python <repository>/<script> args` or `python -m <module> args`, with this venv's python."""
+    target = [str(REPO_ROOT / entry)] if entry.endswith(".py") else ["-m", entry]
+    return [sys.executable, *target, *args]
+
+
+def run(entry: str, *args: str, cwd: pathlib.Path, env: dict[str, str]) -> subprocess.CompletedProcess:
+    """Runs one command to its end; a failure shows the command and the end of its output."""
+    cmd = command_line(entry, *args)
+    result = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert result.returncode == 0, (
+        f"`{' '.join(cmd)}` in {cwd} exited with {result.returncode}\n"
+        f"--- stdout ---\n{result.stdout[-3000:]}\n--- stderr ---\n{result.stderr[-5000:]}"
+    )
+    return result
+
+
+@pytest.fixture(scope="module")
+def outside(tmp_path_factory) -> pathlib.Path:
+    """A user's working directory outside the repository."""
+    path = tmp_path_factory.mktemp("user_dir")
+    assert not path.resolve().is_relative_to(REPO_ROOT), f"{path} is inside the repository; use another --basetemp"
+    return path
+
+
+@pytest.fixture(scope="module")
+def help_results(outside, user_env) -> dict[str, subprocess.CompletedProcess]:
+    """`<entry point> --help` of every entry point, a few at a time (most of their time is imports)."""
+
+    def one(entry: str) -> subprocess.CompletedProcess:
+        return subprocess.run(command_line(entry, "--help"), cwd=outside, env=user_env, capture_output=True, text=True,
+                              timeout=TIMEOUT_S)
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=max(2, min(4, os.cpu_count() or 1))) as pool:
+        return dict(zip(ENTRY_POINTS, pool.map(one, ENTRY_POINTS)))
+
+
+@pytest.mark.parametrize("entry", list(ENTRY_POINTS))
+def test_help(entry, help_results):
+    result = help_results[entry]
+    assert result.returncode == 0 and "usage" in result.stdout.lower(), (
+        f"`{entry} --help` exited with {result.returncode}\n--- stdout ---\n{result.stdout[-2000:]}\n"
+        f"--- stderr ---\n{result.stderr[-4000:]}"
+    )
+
+
+# --- real runs on small inputs ---
+
+
+@pytest.fixture(scope="module")
+def aloha_dataset(outside, lerobot_writer) -> pathlib.Path:
+    """Two short episodes in generate_demos.py's layout, at priorvla_tiny's default root under `outside`."""
+    rng = np.random.default_rng(0)
+    features = {
+        **{f"observation.images.{c}": {"dtype": "image", "shape": (32, 32, 3), "names": ["height", "width", "channels"]}
+           for c in CAMERAS},
+        "observation.state": {"dtype": "float32", "shape": (14,), "names": None},
+        "action": {"dtype": "float32", "shape": (14,), "names": None},
+    }
+
+    def frames(length: int):
+        for _ in range(length):
+            yield {
+                **{f"observation.images.{c}": rng.integers(0, 256, (32, 32, 3), dtype=np.uint8) for c in CAMERAS},
+                "observation.state": rng.normal(size=14).astype(np.float32),
+                "action": rng.normal(size=14).astype(np.float32),
+                "task": "transfer the cube",
+            }
+
+    return lerobot_writer(outside / "data" / "tiny_aloha_sim", "test/tiny_aloha_sim", 50, features,
+                          (frames(n) for n in (12, 8)))
+
+
+def norm_stats_dims(path: pathlib.Path) -> dict[str, int]:
+    stats = json.loads(path.read_text())["norm_stats"]
+    return {key: len(stats[key]["mean"]) for key in ("state", "actions")}
+
+
+@pytest.mark.parametrize("where", ["outside", "repository root"])
+def test_compute_norm_stats_root_and_policy(where, aloha_dataset, outside, user_env, tmp_path):
+    """Issue 28's command: a dataset that no training config names yet, from either directory."""
+    cwd = outside if where == "outside" else REPO_ROOT
+    root = "data/tiny_aloha_sim" if where == "outside" else str(aloha_dataset)
+    result = run("priorvla_jax.data.compute_norm_stats", "--root", root, "--policy", "aloha",
+                 "--assets-dir", str(tmp_path / "ns"), cwd=cwd, env=user_env)
+    written = tmp_path / "ns" / ASSET_ID / "norm_stats.json"
+    assert result.stdout.strip().splitlines()[-1] == str(written)
+    assert norm_stats_dims(written) == {"state": 14, "actions": 14}
+
+
+@pytest.fixture(scope="module")
+def config_norm_stats(aloha_dataset, outside, user_env) -> pathlib.Path:
+    """`--config priorvla_tiny`: the stats of the config's own data, where train.py looks for them."""
+    result = run("priorvla_jax.data.compute_norm_stats", "--config", TINY_CONFIG, cwd=outside, env=user_env)
+    written = outside / "assets" / ASSET_ID / "norm_stats.json"
+    assert (outside / result.stdout.strip().splitlines()[-1]).resolve() == written.resolve()
+    return written
+
+
+def test_compute_norm_stats_config(config_norm_stats):
+    assert norm_stats_dims(config_norm_stats) == {"state": 14, "actions": 14}
+
+
+@pytest.fixture(scope="module")
+def trained_checkpoint(config_norm_stats, outside, user_env) -> pathlib.Path:
+    """`train.py priorvla_tiny`, 2 steps; returns the step-2 checkpoint, relative to `outside`."""
+    result = run("train.py", TINY_CONFIG, "--exp-name", "docs", "--num-train-steps", "2", "--save-interval", "2",
+                 "--log-interval", "1", "--loader.global-batch-size", "2", "--no-progress", cwd=outside, env=user_env)
+    exp_dir = outside / "checkpoints" / TINY_CONFIG / "docs"
+    assert f"done: step 2, checkpoints in {exp_dir}" in result.stdout
+    return pathlib.Path("checkpoints", TINY_CONFIG, "docs", "2")
+
+
+def test_train_py_two_steps(trained_checkpoint, config_norm_stats, outside):
+    step_dir = outside / trained_checkpoint
+    assert (step_dir / "params").is_dir(), sorted(p.name for p in step_dir.iterdir())
+    # The checkpoint carries the stats the run normalised with: the ones compute_norm_stats wrote.
+    assert (step_dir / "assets" / ASSET_ID / "norm_stats.json").read_text() == config_norm_stats.read_text()
+
+
+@pytest.fixture(scope="module")
+def server(trained_checkpoint, outside, user_env):
+    """`serve_policy.py --config priorvla_tiny --checkpoint <the trained step>` (port 0), stopped at the end."""
+    process = ServerProcess("docs", TINY_CONFIG, trained_checkpoint, ["--param-dtype", "float32"], outside,
+                            signal.SIGTERM, cwd=outside)
+    process.start(user_env)
+    try:
+        yield process.wait_ready()
+    finally:
+        code = process.stop()
+    assert code == 0, f"serve_policy.py exited with {code} on SIGTERM, expected 0:\n{process.log()[-3000:]}"
+
+
+def test_serve_policy_healthz_and_one_request(server):
+    status, body = server.healthz()
+    assert (status, body.strip()) == (200, "OK")
+    rng = np.random.default_rng(0)
+    request = {
+        "state": rng.uniform(-1, 1, 14).astype(np.float32),
+        "images": {c: rng.integers(0, 256, (3, IMAGE_SIZE, IMAGE_SIZE), dtype=np.uint8) for c in CAMERAS},
+        "prompt": "transfer the cube",
+    }
+    with server.connect() as client:
+        assert client.metadata["config_name"] == TINY_CONFIG
+        actions = np.asarray(client.infer(request)["actions"])
+    assert actions.shape == (10, 14) and np.all(np.isfinite(actions)), actions.shape
+
+
+def test_serving_client_example(server, outside, user_env):
+    result = run("examples/serving_client.py", "--port", str(server.port), "--steps", "2", cwd=outside, env=user_env)
+    assert "2 control steps" in result.stdout
+
+
+def test_evaluate_one_short_episode(server, outside, user_env):
+    out_dir = outside / "eval" / TINY_CONFIG
+    result = run("scripts/evaluate.py", "--port", str(server.port), "--out-dir", str(out_dir.relative_to(outside)),
+                 "--tasks", "transfer_cube", "--modes", "easy", "--seeds", "10000", "--max-steps", "20",
+                 "--execute-steps", "10", "--height", str(IMAGE_SIZE), "--width", str(IMAGE_SIZE), cwd=outside,
+                 env=user_env)
+    assert re.search(r"transfer_cube\s+easy:\s+[01]/1\b", result.stdout), result.stdout
+    assert (out_dir / "results.json").is_file(), sorted(p.name for p in out_dir.iterdir())
