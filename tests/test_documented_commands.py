@@ -53,6 +53,7 @@ ENTRY_POINTS: dict[str, str | None] = {
     "scripts/generate_demos.py": None,
     "scripts/generate_takeover_demos.py": None,
     "scripts/metaworld_demos.py": None,
+    "scripts/metaworld_expert_success.py": None,
     "scripts/pretrain_mw_base.py": None,
     "scripts/pretrain_sim_base.py": None,
     "scripts/probe_sim_policy.py": None,
