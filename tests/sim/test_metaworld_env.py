@@ -81,6 +81,22 @@ def test_success_is_metaworlds_own():
         ref.close()
 
 
+def test_experts_see_the_goal_at_every_step():
+    """The full observation's goal (obs[36:39]) is the env's target after steps too, not only at reset (the
+    cached observation space would clip it to zero), and the goal-reading experts succeed with it."""
+    env = make(task="assembly", cameras=(), max_steps=200)
+    try:
+        env.reset(0)
+        expert = experts.make_expert("assembly")
+        for _ in range(3):
+            env.step(experts.expert_action(expert, env.full_obs))
+            np.testing.assert_allclose(env.full_obs[36:39], env._env._target_pos, atol=1e-9)
+        assert np.abs(env.full_obs[36:39]).max() > 0.05
+        assert experts.run_expert(env, 1).success  # assembly places the nut on a goal peg read from obs[36:39]
+    finally:
+        env.close()
+
+
 def test_corner_images_are_upright():
     """The background (no geom) is at the top of an upright corner view and the floor at the bottom:
     segmentation renders of the same camera, flipped as the env flips the colour images."""

@@ -124,6 +124,10 @@ class MetaWorldEnv:
             cls._priorvla_scene = self.scene
             self._env = cls()
             self._env._partially_observable = False  # the experts read the goal; requests never carry it
+            # The observation space is cached for the observability at construction, and every step clips
+            # the observation to it: left as it is, it zeroes the goal after the first step (Meta-World's
+            # set_task drops it the same way when the observability changes).
+            self._env.__dict__.pop("sawyer_observation_space", None)
             self._env._freeze_rand_vec = False
             self._env.seeded_rand_vec = True
             self._env._set_task_called = True

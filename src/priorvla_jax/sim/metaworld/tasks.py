@@ -81,10 +81,10 @@ def ml10_split() -> dict[str, tuple[str, ...]]:
     return {k: tuple(_strip(n) for n in ML10_V3[k]) for k in ("train", "test")}
 
 
-# The base's pretraining tasks: the ML45 train tasks of the easy group whose goal the camera shows, minus
+# The base's pretraining tasks: the ML45 train tasks of the easy group, whose goal the camera shows, minus
 # reach and reach-wall (the goal is a 3-5 pixel marker floating in the air that one camera cannot place in
-# depth), door-close and plate-slide (Meta-World 3.0.0's scripted policies succeed in only 4 and 5 of 10
-# seeded layouts within 500 steps; docs/metaworld.md). Never an ML45 test task.
+# depth), door-close and plate-slide (left out of the first base when an env bug hid the goal from the
+# scripted policies after the first step and they failed there; docs/metaworld.md). Never an ML45 test task.
 BASE_TASKS = (
     "button-press", "button-press-topdown", "button-press-topdown-wall", "button-press-wall", "coffee-button",
     "dial-turn", "door-open", "drawer-close", "drawer-open", "faucet-close", "faucet-open", "handle-press",
