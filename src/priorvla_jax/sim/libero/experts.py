@@ -55,11 +55,13 @@ class Box:
 
 @dataclasses.dataclass(frozen=True)
 class Goal:
-    """What a pick-and-place task asks: `relation` ("in" / "on") `obj` the `target` (object names)."""
+    """What a pick-and-place task asks: `relation` ("in" / "on") `obj` the `target` (object names), or with
+    `region` set, on that region (a site of `target`, e.g. the stove's cook region, the cabinet's top)."""
 
     relation: str
     obj: str
     target: str
+    region: str | None = None
 
 
 class ExpertError(RuntimeError):
@@ -67,17 +69,35 @@ class ExpertError(RuntimeError):
 
 
 def goal_of(raw_env) -> Goal:
-    """The task's goal from its BDDL problem: one ("in" | "on", object, target) predicate."""
+    """The task's goal from its BDDL problem: one ("in" | "on", object, target) predicate, the target an
+    object, an object's containing region, or (for "on") a region site of an object."""
     goals = raw_env.env.parsed_problem["goal_state"]
     if len(goals) != 1 or len(goals[0]) != 3 or goals[0][0] not in ("in", "on"):
         raise ExpertError(f"the waypoint experts solve one ('in' | 'on', object, target) goal, got {goals}")
     relation, obj, target = goals[0]
-    target = target.removesuffix("_contain_region")
-    bodies = raw_env.env.obj_body_id
+    bodies, sites = raw_env.env.obj_body_id, raw_env.env.object_sites_dict
+    region = None
+    if target.endswith("_contain_region"):
+        target = target.removesuffix("_contain_region")
+    elif relation == "on" and target in sites and getattr(sites[target], "parent_name", None) in bodies:
+        region, target = target, sites[target].parent_name
     missing = [n for n in (obj, target) if n not in bodies]
     if missing:
-        raise ExpertError(f"goal {goals[0]}: no object body named {missing} (objects: {sorted(bodies)})")
-    return Goal(relation, obj, target)
+        raise ExpertError(f"goal {goals[0]}: no object body named {missing} (objects: {sorted(bodies)}; "
+                          "regions only as an 'on' target)")
+    return Goal(relation, obj, target, region)
+
+
+def region_box(model, data, site: str, parent: list["Box"]) -> "Box":
+    """Bounds of a region site (a box site, its half-sizes turned into the world), its top raised to the
+    highest of the parent object's geoms over it (a stove's burner plate stands above its cook region)."""
+    site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
+    if site_id < 0:
+        raise ExpertError(f"no site named {site!r} in the scene")
+    half = np.abs(data.site_xmat[site_id].reshape(3, 3)) @ model.site_size[site_id]
+    lo, hi = data.site_xpos[site_id] - half, data.site_xpos[site_id] + half
+    over = [b.hi[2] for b in parent if np.all(b.lo[:2] < hi[:2]) and np.all(b.hi[:2] > lo[:2])]
+    return Box(lo, np.array([hi[0], hi[1], max([hi[2], *over])]))
 
 
 def geom_boxes(model, data, body_id: int) -> list[Box]:
@@ -128,7 +148,7 @@ def grasp_plan(box: Box, name: str, obstacles: list[Box] = ()) -> tuple[np.ndarr
     if is_bowl(name):
         # Pinch the rim wall (fingers across it, the grip point about the wall's middle) on the side where
         # the hand hits nothing: the -y side (fingers along y), else the robot's (-x) or the +y side.
-        wall, z = 0.012, box.hi[2] - 0.02
+        wall, z = 0.007, box.hi[2] - 0.02
         candidates = [(np.array([box.center[0], box.lo[1] + wall, z]), 0.0),
                       (np.array([box.lo[0] + wall, box.center[1], z]), np.pi / 2),
                       (np.array([box.center[0], box.hi[1] - wall, z]), 0.0)]
@@ -170,6 +190,9 @@ class WaypointExpert:
         self.goal = goal_of(env.raw)
         self.obj_id, self.target_id = raw.obj_body_id[self.goal.obj], raw.obj_body_id[self.goal.target]
         obj, target = self._box(self.obj_id), self._box(self.target_id)
+        if self.goal.region is not None:
+            target = region_box(self.model, self.data, self.goal.region,
+                                geom_boxes(self.model, self.data, self.target_id))
         grasp, yaw = grasp_plan(obj, self.goal.obj, self._obstacles(raw.obj_body_id))
         self.start_rot = self.data.site_xmat[self.site].reshape(3, 3).copy()
         self.goal_rot = yaw_rotation(yaw) @ self.start_rot
