@@ -1,8 +1,8 @@
 """Scripted waypoint experts for LIBERO's pick-and-place tasks (LIBERO-Object, LIBERO-Spatial), driven from
 the simulator's object poses.
 
-A task's goal is read from its BDDL problem (`("in", object, "<target>_contain_region")` or `("on", object,
-target)`); the expert moves the grip site (the point between the finger pads) through waypoints on the
+A task's goal is read from its BDDL problem (`("in", object, "<target>_contain_region")`, `("on", object,
+target)` or `("on", object, <a region site of an object>)`, e.g. the stove's cook region); the expert moves the grip site (the point between the finger pads) through waypoints on the
 OSC_POSE controller: above the grasp point -> down -> close -> lift -> above the place point -> lower ->
 open -> up. The place point is where the grip site must be for the object to sit over the target, from the
 object's offset to the grip site measured once it is held. Geometry comes from the collision geoms'
@@ -10,8 +10,8 @@ bounding boxes in the world frame at the start of the episode (after LIBERO's se
   * boxes, bottles and cans are grasped across their narrower horizontal side near their top; the Panda's
     fingers close along world y at LIBERO's start orientation, so an object wider in y than in x (and too
     wide for the fingers) is grasped with the hand turned 90 degrees about the vertical;
-  * bowls are grasped by pinching the rim wall on the robot's left (-y) side (fingers across the wall),
-    since a bowl is wider than the gripper opens.
+  * bowls, wider than the gripper opens, are grasped by pinching the rim wall (fingers across it) on the
+    side (-y, -x or +y) where the hand's footprint clears the other objects' geoms.
 Actions are LIBERO's [7]: position deltas (1 = 5 cm a step), axis-angle rotation deltas (1 = 0.5 rad) that
 servo the hand back to its start orientation (turned by the grasp's yaw), and the gripper (-1 open, +1
 closed). `run_expert` records the requests and actions of one episode.
@@ -88,7 +88,7 @@ def goal_of(raw_env) -> Goal:
     return Goal(relation, obj, target, region)
 
 
-def region_box(model, data, site: str, parent: list["Box"]) -> "Box":
+def region_box(model, data, site: str, parent: list[Box]) -> Box:
     """Bounds of a region site (a box site, its half-sizes turned into the world), its top raised to the
     highest of the parent object's geoms over it (a stove's burner plate stands above its cook region)."""
     site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
