@@ -203,12 +203,12 @@ class WaypointExpert:
             ("down", grasp, OPEN, 60, 0.006),
             ("close", None, CLOSED, 12, None),
             ("lift", np.array([grasp[0], grasp[1], carry_z]), CLOSED, 60, 0.02),
-            ("carry", None, CLOSED, 100, 0.01),  # target set when lifted: depends on the held offset
-            ("lower", None, CLOSED, 60, 0.008),
+            ("carry", None, CLOSED, 100, None),  # carry / lower / up: set once lifted (_place_targets)
+            ("lower", None, CLOSED, 60, None),
             ("open", None, OPEN, 10, None),
-            ("up", None, OPEN, 20, 0.02),
+            ("up", None, OPEN, 20, None),
         ]
-        self._obj0, self._target = obj, target
+        self.target_box = target  # where the object goes (the target object's or region's bounds)
         self.phase, self.phase_steps, self.hold, self.integral = 0, 0, None, np.zeros(3)
 
     def _box(self, body_id: int) -> Box:
@@ -225,7 +225,7 @@ class WaypointExpert:
         site = self.data.site_xpos[self.site]
         obj = self._box(self.obj_id)
         offset = obj.center - site  # object centre relative to the grip site while held
-        target = self._target
+        target = self.target_box
         bottom_to_center = obj.center[2] - obj.lo[2]
         if self.goal.relation == "in":  # drop it from just above the container's rim, centred over it
             place = np.array([target.center[0], target.center[1], target.hi[2] + bottom_to_center + 0.01])
@@ -282,18 +282,16 @@ class Episode:
     success: bool
     prompt: str
     images: dict  # request camera -> uint8 [T, 3, H, W] (empty for a blind env)
-    sim_states: np.ndarray  # [T, S] MuJoCo states before each action (to render the episode again)
 
 
 def run_expert(env: env_lib.LiberoEnv, trial: int) -> Episode:
     """One episode of the expert from the task's initial state `trial`, until success or the env's cap."""
     request = env.reset(trial)
     expert = WaypointExpert(env)
-    states, actions, sims, images = [], [], [], {k: [] for k in env_lib.CAMERAS if env.config.cameras}
+    states, actions, images = [], [], {k: [] for k in env_lib.CAMERAS if env.config.cameras}
     while True:
         action = expert.act()
         states.append(request["observation/state"])
-        sims.append(env.raw.get_sim_state())
         for k in images:
             images[k].append(request[f"observation/{k}"].transpose(2, 0, 1))
         actions.append(action)
@@ -302,5 +300,4 @@ def run_expert(env: env_lib.LiberoEnv, trial: int) -> Episode:
         if result.done:
             break
     return Episode(states=np.stack(states), actions=np.stack(actions).astype(np.float32), success=result.success,
-                   prompt=env.task_prompt, images={k: np.stack(v) for k, v in images.items()},
-                   sim_states=np.stack(sims))
+                   prompt=env.task_prompt, images={k: np.stack(v) for k, v in images.items()})
