@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+import dataclasses
 
 import flax.struct
 import jax
@@ -28,10 +29,18 @@ class Observation:
     state: jax.Array | None = None
 
     @classmethod
-    def from_batch(cls, batch: Mapping) -> Observation:
+    def from_batch(cls, batch: Mapping, camera_keys: Sequence[str] | None = None) -> Observation:
         """From a data-loader batch (`images`, `image_masks`, `state`, `tokenized_prompt`,
-        `tokenized_prompt_mask`; `actions` / `action_is_pad` are ignored)."""
-        return cls._from_mapping(batch, image_key="images", mask_key="image_masks")
+        `tokenized_prompt_mask`; `actions` / `action_is_pad` are ignored). `camera_keys`: keep only these
+        cameras (the loader always assembles all three model cameras; a model may read fewer)."""
+        obs = cls._from_mapping(batch, image_key="images", mask_key="image_masks")
+        if camera_keys is None:
+            return obs
+        missing = [c for c in camera_keys if c not in obs.images or c not in obs.image_masks]
+        if missing:
+            raise KeyError(f"batch has no images / image_masks {missing}; cameras given: {sorted(obs.images)}")
+        return dataclasses.replace(obs, images={c: obs.images[c] for c in camera_keys},
+                                   image_masks={c: obs.image_masks[c] for c in camera_keys})
 
     @classmethod
     def from_dict(cls, data: Mapping) -> Observation:

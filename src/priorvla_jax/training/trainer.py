@@ -94,7 +94,7 @@ def make_train_step(config: TrainConfig, model, tx: optax.GradientTransformation
         shares (and their gradients) of the micro-batches add up to the global masked mean exactly."""
         params = state_lib.merge(trainable, frozen)
         per_step = model.compute_loss(
-            params, None, Observation.from_batch(batch), batch["actions"], noise=noise, time=time
+            params, None, Observation.from_batch(batch, config.base.camera_keys), batch["actions"], noise=noise, time=time
         )
         total, _ = model_lib.masked_loss_sum(per_step, batch["action_is_pad"] if config.mask_padded_actions else None)
         return total / count

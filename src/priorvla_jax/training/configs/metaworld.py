@@ -48,8 +48,10 @@ def mw_base() -> TrainConfig:
         model=spec("pi05_full", MW_BASE),
         data=_MW_DATA,
         loader=LoaderConfig(global_batch_size=32, **_MW_LOADER),
-        optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=300, decay_steps=6000, weight_decay=1e-4),
-        num_train_steps=6000,
+        optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=300, decay_steps=2800, weight_decay=1e-4),
+        # One annealed cosine that, with the demos, fits the 90-minute budget of a fresh clone on 2 cores
+        # (~1.1-1.3 s a step at batch 32 here; docs/metaworld.md).
+        num_train_steps=2800,
         ema_decay=0.999,
         log_interval=100,
         save_interval=500,
