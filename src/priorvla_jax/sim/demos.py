@@ -33,6 +33,47 @@ def staged_seeds(root: pathlib.Path, task: str) -> list[int]:
     return sorted(int(p.stem.rsplit("_", 1)[1]) for p in staging_dir(root).glob(f"{task}_seed_*.npz"))
 
 
+def open_staging(out: pathlib.Path, settings: dict, *, fixup=None, hint=None) -> pathlib.Path | None:
+    """The staging folder of the dataset at `out`, made with `settings` (refused when something else is staged
+    there, a finished dataset included: other data is never reused), or None when the dataset is complete. A
+    dataset left half-written by a killed run is removed (it is rewritten from the staged episodes).
+
+    fixup: staged settings -> settings (defaults of keys older stagings lack); hint: (staged, settings) ->
+    text appended to the refusal."""
+    staging = staging_dir(out)
+    settings_file = staging / "settings.json"
+    staged = json.loads(settings_file.read_text()) if settings_file.is_file() else None
+    if staged is not None and fixup is not None:
+        staged = fixup(staged)
+    if staged is not None and staged != settings:
+        raise ValueError(f"{staging} was staged with other settings {staged}, not {settings}"
+                         f"{hint(staged, settings) if hint else ''}; use another root or delete {out} and {staging}")
+    if (out / "meta" / "info.json").is_file():
+        print(f"dataset already complete at {out}; nothing to do")
+        return None
+    if out.exists():
+        shutil.rmtree(out)
+    staging.mkdir(parents=True, exist_ok=True)
+    settings_file.write_text(json.dumps(settings))
+    return staging
+
+
+def stage_until(staging: pathlib.Path, name: str, seeds, num_episodes: int, run) -> list[int]:
+    """Stages the episodes `run(seed)` of `name` in seed order (reusing staged ones) until `num_episodes` of
+    them succeeded; returns the successful seeds."""
+    kept = []
+    for seed in seeds:
+        path = stage_path(staging, name, seed)
+        if not path.is_file():
+            _save_staged(path, run(seed))
+        with np.load(path) as z:
+            if bool(z["success"]):
+                kept.append(seed)
+        if len(kept) == num_episodes:
+            break
+    return kept
+
+
 def _save_staged(path: pathlib.Path, ep) -> None:
     tmp = path.with_suffix(".tmp.npz")
     arrays = {f"image_{c}": v for c, v in ep.images.items()} if ep.success else {}  # failures: no pixels
@@ -195,22 +236,15 @@ def generate(
                 "max_steps": max_steps}
     if mode == "hard":
         settings["hard_scene_revision"] = scenes.HARD_SCENE_REVISION
-    settings_file = staging / "settings.json"
-    staged = json.loads(settings_file.read_text()) if settings_file.is_file() else None
-    if staged is not None:
+
+    def fixup(staged: dict) -> dict:
         staged.setdefault("window_noise", 0.0)  # staged before window noise existed: there was none
         if staged.get("mode") == "hard":
             staged.setdefault("hard_scene_revision", 1)  # staged before revisions were recorded
-    if staged is not None and staged != settings:  # checked for a finished dataset too: never reuse other data
-        raise ValueError(f"{staging} was staged with other settings {settings_file.read_text()}, not {settings}"
-                         f"{_revision_hint(staged, settings)}; use another root or delete {out} and the staging folder")
-    if (out / "meta" / "info.json").is_file():
-        print(f"dataset already complete at {out}; nothing to do")
+        return staged
+
+    if open_staging(out, settings, fixup=fixup, hint=_revision_hint) is None:
         return out
-    if out.exists():  # a run killed while writing the dataset: rewrite it from the staged episodes
-        shutil.rmtree(out)
-    staging.mkdir(parents=True, exist_ok=True)
-    settings_file.write_text(json.dumps(settings))
     max_attempts = max_attempts or 2 * num_episodes
     kept: list[pathlib.Path] = []
     t0, new = time.perf_counter(), 0

@@ -11,10 +11,7 @@ from __future__ import annotations
 
 import json
 import pathlib
-import shutil
 import time
-
-import numpy as np
 
 from priorvla_jax.sim import demos as sim_demos
 
@@ -30,22 +27,18 @@ def _simulate_task(config, seeds: list[int], num_episodes: int, noise: float, st
     from priorvla_jax.sim.metaworld import env as env_lib
     from priorvla_jax.sim.metaworld import experts
 
-    env, kept = None, []
+    env = None
+
+    def run(seed):
+        nonlocal env
+        env = env or env_lib.MetaWorldEnv(config)
+        return experts.run_expert(env, seed, noise=noise)
+
     try:
-        for seed in seeds:
-            path = sim_demos.stage_path(staging, stage_name(config.task, config.scene.mode), seed)
-            if not path.is_file():
-                env = env or env_lib.MetaWorldEnv(config)
-                sim_demos._save_staged(path, experts.run_expert(env, seed, noise=noise))
-            with np.load(path) as z:
-                if bool(z["success"]):
-                    kept.append(seed)
-            if len(kept) == num_episodes:
-                break
+        return sim_demos.stage_until(staging, stage_name(config.task, config.scene.mode), seeds, num_episodes, run)
     finally:
         if env is not None:
             env.close()
-    return kept
 
 
 def generate(
@@ -109,18 +102,9 @@ def generate(
                 "max_steps": max_steps, "num_episodes": num_episodes}
     if "hard" in modes:
         settings["hard_scene_revision"] = scenes.HARD_SCENE_REVISION
-    staging = sim_demos.staging_dir(out)
-    settings_file = staging / "settings.json"
-    if settings_file.is_file() and (staged := json.loads(settings_file.read_text())) != settings:
-        raise ValueError(f"{staging} was staged with other settings {staged}, not {settings}; use another root "
-                         f"or delete {out} and {staging}")
-    if (out / "meta" / "info.json").is_file():
-        print(f"dataset already complete at {out}; nothing to do")
+    staging = sim_demos.open_staging(out, settings)
+    if staging is None:
         return out
-    if out.exists():  # a run killed while writing the dataset: rewrite it from the staged episodes
-        shutil.rmtree(out)
-    staging.mkdir(parents=True, exist_ok=True)
-    settings_file.write_text(json.dumps(settings))
     seeds = list(range(start_seed, start_seed + max_attempts))
     t0 = time.perf_counter()
     kept: dict[tuple[str, str], list[int]] = {}
