@@ -1,0 +1,35 @@
+"""Meta-World demos: the first successful seeds per task and mode, staged, written as a LeRobot dataset that
+holds the staged frames, and resumed without simulating again."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from priorvla_jax.sim import demos as sim_demos
+from priorvla_jax.sim.metaworld import demos
+
+
+def test_demos_are_written_read_back_and_resume(tmp_path, assert_dataset_holds):
+    root = tmp_path / "mw"
+    kw = dict(tasks=("handle-press",), modes=("easy", "hard"), num_episodes=1, start_seed=3, height=24, width=32,
+              noise=0.1, workers=1, repo_id="test/mw")
+    demos.generate(root, **kw)
+    staging = sim_demos.staging_dir(root)
+    kept = json.loads((staging / "kept.json").read_text())
+    assert set(kept) == {"handle-press_easy", "handle-press_hard"} and all(len(v) == 1 for v in kept.values())
+    staged = [sim_demos.stage_path(staging, name, seeds[0]) for name, seeds in kept.items()]
+    with np.load(staged[0]) as z:
+        assert z["states"].shape[1] == 4 and z["actions"].shape[1] == 4 and z["image_corner"].shape[1:] == (3, 24, 32)
+        assert bool(z["success"]) and str(z["prompt"]) == "Press a handle down."
+    assert_dataset_holds(root, staged, ("corner",), "test/mw")
+    info = json.loads((root / "meta" / "info.json").read_text())
+    assert info["fps"] == demos.FPS == 80 and info["total_episodes"] == 2
+    # A rerun finds the dataset complete; other settings are refused.
+    mtimes = {p: p.stat().st_mtime for p in staging.iterdir()}
+    demos.generate(root, **kw)
+    assert {p: p.stat().st_mtime for p in staging.iterdir()} == mtimes
+    with pytest.raises(ValueError, match="other settings"):
+        demos.generate(root, **{**kw, "noise": 0.2})
