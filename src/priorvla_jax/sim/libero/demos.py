@@ -8,16 +8,15 @@
   task                 the task's language (the prompt)
 
 Per task, episodes are the task's benchmark initial states start_trial, start_trial + 1, ...; only
-successful ones are kept, until `num_episodes` per task (or `max_attempts` states). Resumable like the
-other demos (sim/demos.py's staging): every finished (task, trial) is staged under `<root>.staging/` and
-not simulated again; the dataset is written from the staged episodes at the end.
+successful ones are kept, until `num_episodes` per task (or `max_attempts` states). Resumable through the
+other demos' staging (sim/demos.py: open_staging, stage_until): every finished (task, trial) is staged
+under `<root>.staging/` and not simulated again; the dataset is written from the staged episodes at the end.
 """
 
 from __future__ import annotations
 
 import json
 import pathlib
-import shutil
 import time
 
 import numpy as np
@@ -69,26 +68,23 @@ def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], repo_id: str, 
 
 
 def _simulate_task(config, trials: list[int], num_episodes: int, staging: pathlib.Path) -> list[int]:
-    """Stages trials in order until num_episodes successes (reusing staged ones); returns the kept trials."""
+    """Stages trials in order until num_episodes successes (reusing staged ones); returns the kept trials.
+    The env is made only when a trial is not staged yet."""
     from priorvla_jax.sim.libero import env as env_lib
     from priorvla_jax.sim.libero import experts
 
-    env, kept = None, []
+    envs = []
+
+    def run(trial: int):
+        if not envs:
+            envs.append(env_lib.LiberoEnv(config))
+        return experts.run_expert(envs[0], trial)
+
     try:
-        for trial in trials:
-            path = sim_demos.stage_path(staging, stage_name(config.suite, config.task_id), trial)
-            if not path.is_file():
-                env = env or env_lib.LiberoEnv(config)
-                sim_demos._save_staged(path, experts.run_expert(env, trial))
-            with np.load(path) as z:
-                if bool(z["success"]):
-                    kept.append(trial)
-            if len(kept) == num_episodes:
-                break
+        return sim_demos.stage_until(staging, stage_name(config.suite, config.task_id), trials, num_episodes, run)
     finally:
-        if env is not None:
+        for env in envs:
             env.close()
-    return kept
 
 
 def generate(
@@ -139,18 +135,9 @@ def generate(
     settings = {"benchmark": "libero", "suite": suite, "tasks": list(tasks), "num_episodes": num_episodes,
                 "start_trial": start_trial, "resolution": resolution, "antialias": antialias,
                 "max_steps": configs[tasks[0]].episode_cap}
-    staging = sim_demos.staging_dir(out)
-    settings_file = staging / "settings.json"
-    if settings_file.is_file() and (staged := json.loads(settings_file.read_text())) != settings:
-        raise ValueError(f"{staging} was staged with other settings {staged}, not {settings}; use another root "
-                         f"or delete {out} and {staging}")
-    if (out / "meta" / "info.json").is_file():
-        print(f"dataset already complete at {out}; nothing to do")
+    staging = sim_demos.open_staging(out, settings)
+    if staging is None:  # the dataset is complete
         return out
-    if out.exists():  # a run killed while writing the dataset: rewrite it from the staged episodes
-        shutil.rmtree(out)
-    staging.mkdir(parents=True, exist_ok=True)
-    settings_file.write_text(json.dumps(settings))
     t0 = time.perf_counter()
     kept: dict[int, list[int]] = {}
     if workers == 1:
