@@ -152,13 +152,7 @@ def sample_scene(config: SceneConfig, seed: int, object_xy: np.ndarray) -> Scene
     # A stream separate from the object-pose stream (which is gym-aloha's RandomState(seed)).
     rng = np.random.default_rng([int(seed), 0x5CE7E])
     pool = config.pool
-    lights = LIGHTS[pool]
-    light = lights[-1] if rng.random() < config.extreme_light_rate else lights[rng.integers(len(lights) - 1)]
-    # Three directional lights pointing down at random azimuths (elevation 35-70 degrees).
-    dirs = []
-    for _ in range(3):
-        az, el = rng.uniform(0, 2 * np.pi), rng.uniform(np.deg2rad(35), np.deg2rad(70))
-        dirs.append((float(np.cos(az) * np.cos(el)), float(np.sin(az) * np.cos(el)), float(-np.sin(el))))
+    light, dirs = sample_lights(rng, pool, config.extreme_light_rate)
     colours = COLOUR_SETS[pool][rng.integers(len(COLOUR_SETS[pool]))]
     shapes = DISTRACTOR_SHAPES[pool]
     table_dz = float(rng.uniform(-config.max_table_dz, config.max_table_dz))
@@ -180,6 +174,41 @@ def sample_scene(config: SceneConfig, seed: int, object_xy: np.ndarray) -> Scene
         distractors.append(Distractor(shape=shape, pos=(float(xy[0]), float(xy[1]), float(z)), rgb=rgb))
     return SceneSample(mode="hard", pool=pool, table_dz=table_dz, texture=TEXTURES[pool][rng.integers(len(TEXTURES[pool]))],
                        colour_set=colours, light=light, light_dirs=tuple(dirs), distractors=tuple(distractors))
+
+
+def sample_lights(rng: np.random.Generator, pool: Pool, extreme_light_rate: float) -> tuple[tuple, list]:
+    """A light setting of the pool (its extreme one at `extreme_light_rate`) and three directional lights
+    pointing down at random azimuths (elevation 35-70 degrees)."""
+    lights = LIGHTS[pool]
+    light = lights[-1] if rng.random() < extreme_light_rate else lights[rng.integers(len(lights) - 1)]
+    dirs = []
+    for _ in range(3):
+        az, el = rng.uniform(0, 2 * np.pi), rng.uniform(np.deg2rad(35), np.deg2rad(70))
+        dirs.append((float(np.cos(az) * np.cos(el)), float(np.sin(az) * np.cos(el)), float(-np.sin(el))))
+    return light, dirs
+
+
+GEOM_TYPES = {"sphere": mujoco.mjtGeom.mjGEOM_SPHERE, "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
+              "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "box": mujoco.mjtGeom.mjGEOM_BOX,
+              "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID}
+
+
+def apply_lights_and_distractors(spec: mujoco.MjSpec, light: tuple, light_dirs, distractors, **geom_options) -> None:
+    """A Hard scene's light setting on the spec's lights and headlight, and its distractors as bodies added
+    to the world (geom_options: extra geom attributes, e.g. contype=0, conaffinity=0 for visual-only ones)."""
+    level, ambient, tint = light
+    for spec_light, d in zip(spec.lights, light_dirs):
+        spec_light.diffuse = [level * t for t in tint]
+        spec_light.specular = [0.5 * level] * 3
+        spec_light.dir = list(d)
+    spec.visual.headlight.ambient = [ambient * t for t in tint]
+    spec.visual.headlight.diffuse = [0.5 * ambient * t for t in tint]
+    for i, dist in enumerate(distractors):
+        kind, size = dist.shape
+        body = spec.worldbody.add_body(name=f"distractor_{i}", pos=list(dist.pos))
+        full = list(size) + [0.0] * (3 - len(size))
+        body.add_geom(name=f"distractor_{i}", type=GEOM_TYPES[kind], size=full, rgba=[*dist.rgb, 1.0], group=1,
+                      **geom_options)
 
 
 def _resting_half_height(shape: tuple[str, tuple[float, ...]]) -> float:
@@ -249,18 +278,4 @@ def _apply_hard(spec: mujoco.MjSpec, scene: SceneSample) -> None:
     spec.body("table").pos = [0.0, TABLE_CENTER_Y, scene.table_dz]
     # The midair site marks the transfer point; it moves with the table like everything on it.
     spec.body("midair").pos = [0.0, TABLE_CENTER_Y, 0.2 + scene.table_dz]
-    level, ambient, tint = scene.light
-    for light, d in zip(spec.lights, scene.light_dirs):
-        light.diffuse = [level * t for t in tint]
-        light.specular = [0.5 * level] * 3
-        light.dir = list(d)
-    spec.visual.headlight.ambient = [ambient * t for t in tint]
-    spec.visual.headlight.diffuse = [0.5 * ambient * t for t in tint]
-    kinds = {"sphere": mujoco.mjtGeom.mjGEOM_SPHERE, "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
-             "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "box": mujoco.mjtGeom.mjGEOM_BOX,
-             "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID}
-    for i, dist in enumerate(scene.distractors):
-        kind, size = dist.shape
-        body = spec.worldbody.add_body(name=f"distractor_{i}", pos=list(dist.pos))
-        full = list(size) + [0.0] * (3 - len(size))
-        body.add_geom(name=f"distractor_{i}", type=kinds[kind], size=full, rgba=[*dist.rgb, 1.0], group=1)
+    apply_lights_and_distractors(spec, scene.light, scene.light_dirs, scene.distractors)

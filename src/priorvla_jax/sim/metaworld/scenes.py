@@ -51,12 +51,7 @@ def sample_scene(config: aloha_scenes.SceneConfig, seed: int) -> SceneSample:
         return SceneSample(mode="easy", pool=config.pool)
     rng = np.random.default_rng([int(seed), 0x4D57])
     pool = config.pool
-    lights = aloha_scenes.LIGHTS[pool]
-    light = lights[-1] if rng.random() < config.extreme_light_rate else lights[rng.integers(len(lights) - 1)]
-    dirs = []
-    for _ in range(3):  # directional lights pointing down at random azimuths (elevation 35-70 degrees)
-        az, el = rng.uniform(0, 2 * np.pi), rng.uniform(np.deg2rad(35), np.deg2rad(70))
-        dirs.append((float(np.cos(az) * np.cos(el)), float(np.sin(az) * np.cos(el)), float(-np.sin(el))))
+    light, dirs = aloha_scenes.sample_lights(rng, pool, config.extreme_light_rate)
     colours = aloha_scenes.COLOUR_SETS[pool][rng.integers(len(aloha_scenes.COLOUR_SETS[pool]))]
     texture = aloha_scenes.TEXTURES[pool][rng.integers(len(aloha_scenes.TEXTURES[pool]))]
     shapes = aloha_scenes.DISTRACTOR_SHAPES[pool]
@@ -82,11 +77,6 @@ _BUILTIN = {"checker": mujoco.mjtBuiltin.mjBUILTIN_CHECKER, "gradient": mujoco.m
             "flat": mujoco.mjtBuiltin.mjBUILTIN_FLAT}
 _MARK = {"none": mujoco.mjtMark.mjMARK_NONE, "edge": mujoco.mjtMark.mjMARK_EDGE, "cross": mujoco.mjtMark.mjMARK_CROSS,
          "random": mujoco.mjtMark.mjMARK_RANDOM}
-_GEOM = {"sphere": mujoco.mjtGeom.mjGEOM_SPHERE, "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
-         "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "box": mujoco.mjtGeom.mjGEOM_BOX,
-         "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID}
-
-
 def _texture(spec: mujoco.MjSpec, name: str, kind, scene: SceneSample, rgb1, rgb2) -> None:
     builtin, mark, random = scene.texture
     spec.add_texture(name=name, type=kind, builtin=_BUILTIN[builtin], mark=_MARK[mark], rgb1=list(rgb1),
@@ -114,15 +104,6 @@ def apply_hard(spec: mujoco.MjSpec, scene: SceneSample) -> None:
     for tex in spec.textures:
         if tex.type == mujoco.mjtTexture.mjTEXTURE_SKYBOX:
             tex.builtin, tex.rgb1, tex.rgb2 = mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, list(bg1), list(bg2)
-    level, ambient, tint = scene.light
-    for light, d in zip(spec.lights, scene.light_dirs):
-        light.diffuse = [level * t for t in tint]
-        light.specular = [0.5 * level] * 3
-        light.dir = list(d)
-    spec.visual.headlight.ambient = [ambient * t for t in tint]
-    spec.visual.headlight.diffuse = [0.5 * ambient * t for t in tint]
-    for i, dist in enumerate(scene.distractors):
-        kind, size = dist.shape
-        body = spec.worldbody.add_body(name=f"distractor_{i}", pos=list(dist.pos))
-        body.add_geom(name=f"distractor_{i}", type=_GEOM[kind], size=list(size) + [0.0] * (3 - len(size)),
-                      rgba=[*dist.rgb, 1.0], group=1, contype=0, conaffinity=0)
+    # Visual-only distractors: no contacts, so the physics stays the stock scene's.
+    aloha_scenes.apply_lights_and_distractors(spec, scene.light, scene.light_dirs, scene.distractors, contype=0,
+                                              conaffinity=0)
