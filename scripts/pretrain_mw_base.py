@@ -107,7 +107,8 @@ def main(
         demos.generate(root, tasks=mw_tasks.BASE_TASKS, modes=mw_config.MW_DEMO_MODES, pool="train",
                        num_episodes=per_mode, start_seed=0, height=h, width=w, cameras=mw_config.MW_CAMERAS,
                        noise=noise, workers=demo_workers)
-        timings["demos_s"] = round(time.perf_counter() - t0, 1)
+        # What the dataset took when it was made (a rerun that finds it spends ~0 s here).
+        timings["demos_s"] = demos.demo_seconds(root) or round(time.perf_counter() - t0, 1)
         stats = config.data.norm_stats_file()
         if not stats.is_file():
             print(f"[2/4] norm stats -> {stats}")

@@ -44,6 +44,7 @@ ENTRY_POINTS: dict[str, str | None] = {
     "scripts/evaluate.py": "test_evaluate_one_short_episode",
     "examples/serving_client.py": "test_serving_client_example",
     "priorvla_jax.data.tiny_tokenizer": None,
+    "priorvla_jax.sim.metaworld.prompt_tokenizer": None,
     "priorvla_jax.summary": None,
     "scripts/benchmark_data.py": None,
     "scripts/benchmark_model.py": None,

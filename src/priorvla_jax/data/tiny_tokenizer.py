@@ -51,21 +51,24 @@ PROMPTS = (
 TEMPLATE_WORDS = ("Task: ", ", State: ", ";\nAction: ", "\n")
 
 
-def training_sentences() -> list[str]:
+def training_sentences(prompts: tuple[str, ...] = PROMPTS) -> list[str]:
     bins = " ".join(str(i) for i in range(-1, STATE_BINS))
     return [
-        *PROMPTS,
-        *(f"Task: {p}, State: {bins};\nAction: " for p in PROMPTS),
+        *prompts,
+        *(f"Task: {p}, State: {bins};\nAction: " for p in prompts),
         *TEMPLATE_WORDS,
     ]
 
 
-def train(output: pathlib.Path = TINY_TOKENIZER_PATH, vocab_size: int = VOCAB_SIZE) -> pathlib.Path:
+def train(
+    output: pathlib.Path = TINY_TOKENIZER_PATH, vocab_size: int = VOCAB_SIZE, prompts: tuple[str, ...] = PROMPTS
+) -> pathlib.Path:
+    """Trains a model on `prompts` (with the template and the state bins) and writes it to `output`."""
     import sentencepiece
 
     model = io.BytesIO()
     sentencepiece.SentencePieceTrainer.train(
-        sentence_iterator=iter(training_sentences()),
+        sentence_iterator=iter(training_sentences(prompts)),
         model_writer=model,
         vocab_size=vocab_size,
         model_type="bpe",

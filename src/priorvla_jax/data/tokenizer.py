@@ -30,6 +30,9 @@ TOKENIZER_ENV_VAR = "PRIORVLA_PALIGEMMA_TOKENIZER"
 OPENPI_CACHE_PATH = pathlib.Path("~/.cache/openpi/big_vision/paligemma_tokenizer.model")
 # The small model committed with the project for tiny and simulation configs (see tiny_tokenizer.py).
 TINY_TOKENIZER_PATH = pathlib.Path(__file__).parent / "assets" / "tiny_prompt_tokenizer.model"
+# The same kind of model trained on Meta-World's 50 task sentences (sim/metaworld/prompt_tokenizer.py): its
+# prompts in whole-word pieces, so the Meta-World base's prompt holds in fewer tokens.
+METAWORLD_TOKENIZER_PATH = pathlib.Path(__file__).parent / "assets" / "metaworld_prompt_tokenizer.model"
 DEFAULT_MAX_TOKEN_LEN = 200
 STATE_BINS = 256
 

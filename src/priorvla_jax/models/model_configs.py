@@ -49,16 +49,17 @@ MODEL_CONFIGS: dict[str, Pi05Config] = {
     ),
     # The Meta-World base (pretrained on the CPU, shipped in pretrained/pi05_mw_base): the ALOHA base's
     # 4-layer experts, one 112x112 camera in 16-pixel patches (49 tokens: the goals and handles span a few
-    # pixels), H = 16 (0.2 s at Meta-World's 80 Hz; its experts finish in 30-160 steps), 64 prompt tokens
-    # hold "Task: ..., State: <4 bins>;\nAction: " of any of the 50 tasks' sentences for any state (<= 56).
+    # pixels), H = 16 (0.2 s at Meta-World's 80 Hz; its experts finish in 30-160 steps), the Meta-World
+    # tokenizer (768 pieces), whose "Task: ..., State: <4 bins>;\nAction: " of any of the 50 tasks'
+    # sentences for any state holds in 40 tokens (<= 39; the tiny tokenizer's needs 57).
     "pi05_mw": Pi05Config(
         paligemma_variant="sim",
         action_expert_variant="sim_expert",
         siglip_variant="sim/16",
-        vocab_size=512,
+        vocab_size=768,
         dtype="float32",
         action_horizon=16,
-        max_token_len=64,
+        max_token_len=40,
         camera_keys=("base_0_rgb",),
         image_resolution=(112, 112),
         remat="none",

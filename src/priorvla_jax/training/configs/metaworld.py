@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from priorvla_jax.data.data_config import DataConfig, LoaderConfig
 from priorvla_jax.data.lerobot_source import DatasetSpec
-from priorvla_jax.data.tokenizer import TINY_TOKENIZER_PATH
+from priorvla_jax.data.tokenizer import METAWORLD_TOKENIZER_PATH
 from priorvla_jax.training.configs.base import OptimizerConfig, TrainConfig, model_base, register, spec
 
 MW_BASE = model_base("pi05_mw")
@@ -35,7 +35,7 @@ _MW_DATA = DataConfig(
     assets_dir="assets/pi05_mw_base",  # the pretraining set's own stats; they ship with the base
     policy="metaworld",
     action_horizon=MW_BASE.action_horizon,
-    tokenizer_path=str(TINY_TOKENIZER_PATH),
+    tokenizer_path=str(METAWORLD_TOKENIZER_PATH),
     max_token_len=MW_BASE.max_token_len,
     discrete_state_input=True,
     image_size=MW_BASE.image_resolution,
@@ -48,10 +48,10 @@ def mw_base() -> TrainConfig:
         model=spec("pi05_full", MW_BASE),
         data=_MW_DATA,
         loader=LoaderConfig(global_batch_size=32, **_MW_LOADER),
-        optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=300, decay_steps=2800, weight_decay=1e-4),
-        # One annealed cosine that, with the demos, fits the 90-minute budget of a fresh clone on 2 cores
-        # (~1.1-1.3 s a step at batch 32 here; docs/metaworld.md).
-        num_train_steps=2800,
+        optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=300, decay_steps=12000, weight_decay=1e-4),
+        # One annealed cosine that, with the demos, fits the 90-minute budget of a fresh clone on 2 idle cores
+        # (~0.33 s a step at batch 32 with the data pipeline; docs/metaworld.md).
+        num_train_steps=12000,
         ema_decay=0.999,
         log_interval=100,
         save_interval=500,
