@@ -108,7 +108,7 @@ def main(
                        num_episodes=per_mode, start_seed=0, height=h, width=w, cameras=mw_config.MW_CAMERAS,
                        noise=noise, workers=demo_workers)
         # What the dataset took when it was made (a rerun that finds it spends ~0 s here).
-        timings["demos_s"] = demos.demo_seconds(root) or round(time.perf_counter() - t0, 1)
+        timings["demos_s"] = demos.sim_demos.demo_seconds(root) or round(time.perf_counter() - t0, 1)
         stats = config.data.norm_stats_file()
         if not stats.is_file():
             print(f"[2/4] norm stats -> {stats}")

@@ -28,11 +28,11 @@ def test_demos_are_written_read_back_and_resume(tmp_path, assert_dataset_holds):
     info = json.loads((root / "meta" / "info.json").read_text())
     assert info["fps"] == demos.FPS == 80 and info["total_episodes"] == 2
     # The wall time the dataset took is recorded with it.
-    spent = demos.demo_seconds(root)
-    assert spent is not None and spent > 0 and demos.demo_seconds(tmp_path / "elsewhere") is None
+    spent = sim_demos.demo_seconds(root)
+    assert spent is not None and spent > 0 and sim_demos.demo_seconds(tmp_path / "elsewhere") is None
     # A rerun finds the dataset complete (and keeps its recorded time); other settings are refused.
     mtimes = {p: p.stat().st_mtime for p in staging.iterdir()}
     demos.generate(root, **kw)
-    assert {p: p.stat().st_mtime for p in staging.iterdir()} == mtimes and demos.demo_seconds(root) == spent
+    assert {p: p.stat().st_mtime for p in staging.iterdir()} == mtimes and sim_demos.demo_seconds(root) == spent
     with pytest.raises(ValueError, match="other settings"):
         demos.generate(root, **{**kw, "noise": 0.2})

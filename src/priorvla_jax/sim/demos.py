@@ -24,6 +24,22 @@ def staging_dir(root: pathlib.Path) -> pathlib.Path:
     return root.parent / f"{root.name}.staging"
 
 
+# In the staging folder: the wall time the dataset took, over the calls that simulated and wrote it.
+ELAPSED_FILE = "elapsed.json"
+
+
+def demo_seconds(root: pathlib.Path) -> float | None:
+    """Seconds that simulating and writing the dataset at `root` took (None: not recorded)."""
+    path = staging_dir(pathlib.Path(root)) / ELAPSED_FILE
+    return json.loads(path.read_text())["seconds"] if path.is_file() else None
+
+
+def record_seconds(root: pathlib.Path, seconds: float) -> None:
+    """Adds a call's `seconds` to the time recorded for the dataset at `root`."""
+    total = (demo_seconds(root) or 0.0) + seconds
+    (staging_dir(pathlib.Path(root)) / ELAPSED_FILE).write_text(json.dumps({"seconds": round(total, 1)}))
+
+
 def stage_path(staging: pathlib.Path, task: str, seed: int) -> pathlib.Path:
     return staging / f"{task}_seed_{seed:010d}.npz"
 

@@ -131,16 +131,6 @@ def generate(
     (staging / "kept.json").write_text(json.dumps({stage_name(*c): k for c, k in kept.items()}))
     print(f"simulated in {time.perf_counter() - t0:.0f} s; writing {len(paths)} episodes to {out}", flush=True)
     sim_demos.write_dataset(out, paths, tuple(cameras), repo_id, fps=FPS)
-    spent = demo_seconds(out) or 0.0
-    (staging / ELAPSED_FILE).write_text(json.dumps({"seconds": round(spent + time.perf_counter() - t0, 1)}))
+    sim_demos.record_seconds(out, time.perf_counter() - t0)
     print(f"done: {out} ({time.perf_counter() - t0:.0f} s)")
     return out
-
-
-ELAPSED_FILE = "elapsed.json"  # in the staging folder: the wall time the dataset took, over the calls that made it
-
-
-def demo_seconds(root: str | pathlib.Path) -> float | None:
-    """Seconds that simulating and writing the dataset at `root` took (None: not recorded)."""
-    path = sim_demos.staging_dir(pathlib.Path(root)) / ELAPSED_FILE
-    return json.loads(path.read_text())["seconds"] if path.is_file() else None
