@@ -210,6 +210,28 @@ def test_episode_selection_task_filter_and_seeded_subset(tiny_dataset, tmp_path)
     assert {src.sample(i)["task"] for i in range(len(src))} == {"pick up the cube"}
 
 
+
+def test_episode_selection_per_task_subset():
+    """episodes_per_task: N seeded episodes of every task (never N of the whole set), the rest as num_episodes."""
+    tasks = {i: [("open", "close", "push")[i % 3]] for i in range(30)}  # 10 episodes of each task
+    for seed in range(5):
+        sel = select_episodes(tasks, DatasetSpec(episodes_per_task=4, episode_seed=seed))
+        assert len(sel.episodes) == 12 and list(sel.episodes) == sorted(sel.episodes)
+        assert sorted(sum(tasks[i] == [t] for i in sel.episodes) for t in ("open", "close", "push")) == [4, 4, 4]
+        assert sel.episodes_per_task == 4 and sel.num_episodes is None
+    picks = {select_episodes(tasks, DatasetSpec(episodes_per_task=4, episode_seed=s)).episodes for s in range(5)}
+    assert len(picks) > 1  # the seed matters
+    assert select_episodes(tasks, DatasetSpec(episodes_per_task=10)).episodes == tuple(range(30))
+    sub = select_episodes(tasks, DatasetSpec(tasks=("push",), episodes_per_task=3))
+    assert len(sub.episodes) == 3 and all(tasks[i] == ["push"] for i in sub.episodes)
+    uneven = {**tasks, 30: ["lift"]}
+    with pytest.raises(ValueError, match="fewer of these tasks .*'lift': 1"):
+        select_episodes(uneven, DatasetSpec(episodes_per_task=2))
+    with pytest.raises(ValueError, match="not both"):
+        DatasetSpec(num_episodes=4, episodes_per_task=2)
+    with pytest.raises(ValueError, match="episodes_per_task must be positive"):
+        DatasetSpec(episodes_per_task=0)
+
 def test_missing_dataset_is_an_error_naming_where_it_looked(tmp_path, monkeypatch, tiny_dataset):
     with pytest.raises(DatasetNotFoundError, match=str(tmp_path / "absent" / "meta" / "info.json")):
         resolve_root(DatasetSpec(root=str(tmp_path / "absent")))

@@ -52,6 +52,9 @@ class DatasetSpec:
         dataset); None keeps all.
       num_episodes: seeded subset of N of the eligible episodes (few-shot 10 / standard 50 / large 250);
         None keeps all eligible episodes.
+      episodes_per_task: seeded subset of N episodes of each task instead (few-shot per task on a
+        multi-task set: 5 demos of each held-out task); an episode's task is its `tasks` list. Not with
+        num_episodes.
       episode_seed: seed of that subset.
       video_backend: LeRobot's video decoder ("torchcodec", "pyav"); None = LeRobot's default.
     """
@@ -62,6 +65,16 @@ class DatasetSpec:
     num_episodes: int | None = None
     episode_seed: int = 0
     video_backend: str | None = None
+    episodes_per_task: int | None = None
+
+    def __post_init__(self):
+        if self.num_episodes is not None and self.episodes_per_task is not None:
+            raise ValueError(f"give num_episodes ({self.num_episodes}) or episodes_per_task "
+                             f"({self.episodes_per_task}), not both")
+        for name in ("num_episodes", "episodes_per_task"):
+            n = getattr(self, name)
+            if n is not None and n < 1:
+                raise ValueError(f"{name} must be positive, got {n}")
 
 
 def lerobot_home() -> pathlib.Path:
@@ -101,6 +114,7 @@ class EpisodeSelection:
     tasks: tuple[str, ...] | None
     num_episodes: int | None
     episode_seed: int
+    episodes_per_task: int | None = None
 
     def save(self, path: str | os.PathLike) -> pathlib.Path:
         path = pathlib.Path(path)
@@ -112,7 +126,8 @@ class EpisodeSelection:
 def select_episodes(
     episode_tasks: Mapping[int, Sequence[str]], spec: DatasetSpec, *, root: str = ""
 ) -> EpisodeSelection:
-    """Task filter, then a seeded subset of `num_episodes` (sorted). episode_tasks: {episode index: tasks}."""
+    """Task filter, then a seeded subset of `num_episodes`, or of `episodes_per_task` of each task (sorted).
+    episode_tasks: {episode index: tasks}."""
     eligible = sorted(
         i for i, tasks in episode_tasks.items() if spec.tasks is None or any(t in spec.tasks for t in tasks)
     )
@@ -127,7 +142,19 @@ def select_episodes(
             )
         rng = np.random.default_rng(spec.episode_seed)
         chosen = sorted(rng.choice(np.asarray(eligible), size=spec.num_episodes, replace=False).tolist())
-    return EpisodeSelection(root, tuple(int(i) for i in chosen), spec.tasks, spec.num_episodes, spec.episode_seed)
+    if spec.episodes_per_task is not None:
+        by_task: dict[tuple[str, ...], list[int]] = {}
+        for i in eligible:
+            by_task.setdefault(tuple(episode_tasks[i]), []).append(i)
+        short = {" / ".join(t): len(ix) for t, ix in by_task.items() if len(ix) < spec.episodes_per_task}
+        if short:
+            raise ValueError(f"asked for {spec.episodes_per_task} episodes of each task but {root} holds fewer of "
+                             f"these tasks (task: episodes): {short}")
+        rng = np.random.default_rng(spec.episode_seed)
+        chosen = sorted(int(i) for t in sorted(by_task)
+                        for i in rng.choice(np.asarray(by_task[t]), size=spec.episodes_per_task, replace=False))
+    return EpisodeSelection(root, tuple(int(i) for i in chosen), spec.tasks, spec.num_episodes, spec.episode_seed,
+                            spec.episodes_per_task)
 
 
 class LeRobotSource:
