@@ -139,6 +139,24 @@ def test_hard_changes_appearance_not_physics():
         hard.close()
 
 
+def test_every_task_builds_its_hard_scene():
+    """All 50 tasks (the held-out ones included: hand-insert and sweep-into have no wall) compile a Hard
+    scene whose table and floor carry the Hard textures, and, where there is a wall, the wall too."""
+    from priorvla_jax.sim.metaworld.env import _task_class
+
+    scene = scenes.sample_scene(scenes.SceneConfig(mode="hard", pool="eval"), 0)
+    walls = 0
+    for task in tasks.all_tasks():
+        model = scenes.build_model(_task_class(task)().model_name, scene)
+        textured = {model.material(i).name: model.tex(int(model.mat_texid[i, 1])).name
+                    for i in range(model.nmat) if model.mat_texid[i, 1] >= 0}
+        assert textured.get("table_wood") == "hard_table" and textured.get("basic_floor") == "hard_floor", task
+        if "wall_metal" in {model.material(i).name for i in range(model.nmat)}:
+            assert textured["wall_metal"] == "hard_wall", task
+            walls += 1
+    assert walls == len(tasks.all_tasks()) - 2
+
+
 def test_hard_scenes_draw_from_disjoint_pools():
     train = [scenes.sample_scene(scenes.SceneConfig(mode="hard", pool="train"), s) for s in range(40)]
     evals = [scenes.sample_scene(scenes.SceneConfig(mode="hard", pool="eval"), s) for s in range(40)]

@@ -98,9 +98,14 @@ def apply_hard(spec: mujoco.MjSpec, scene: SceneSample) -> None:
     _texture(spec, "hard_floor", flat2d, scene, bg1, bg2)
     _texture(spec, "hard_wall", cube, scene, table2, table1)
     rgb = mujoco.mjtTextureRole.mjTEXROLE_RGB
+    # hand-insert and sweep-into have no wall (no wall_metal material): their Hard scenes retexture the rest.
     for material, texture in (("table_wood", "hard_table"), ("basic_floor", "hard_floor"), ("wall_metal", "hard_wall")):
-        spec.material(material).textures[rgb] = texture
-    spec.material("wall_metal").reflectance = 0.0  # the stock mirror-like wall would show the stock floor
+        if (m := spec.material(material)) is not None:
+            m.textures[rgb] = texture
+        elif material != "wall_metal":
+            raise ValueError(f"the Meta-World scene has no {material!r} material for the Hard scene's texture")
+    if (wall := spec.material("wall_metal")) is not None:
+        wall.reflectance = 0.0  # the stock mirror-like wall would show the stock floor
     for tex in spec.textures:
         if tex.type == mujoco.mjtTexture.mjTEXTURE_SKYBOX:
             tex.builtin, tex.rgb1, tex.rgb2 = mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, list(bg1), list(bg2)
