@@ -1,8 +1,9 @@
-"""PriorVLA vs pi0.5 full fine-tuning (and the few-shot ablations) on a task the sim base never saw.
+"""PriorVLA vs pi0.5 full fine-tuning (and the few-shot ablations) on tasks the shipped base never saw.
 
-    python scripts/sim_benchmark.py                                  # the whole grid (resumable)
-    python scripts/sim_benchmark.py --only priorvla_sim/fewshot      # one cell
+    python scripts/sim_benchmark.py                                  # the Meta-World grid (resumable)
+    python scripts/sim_benchmark.py --only priorvla/fewshot5         # one cell
     python scripts/sim_benchmark.py --report-only --docs docs/benchmark.md   # re-render the table
+    python scripts/sim_benchmark.py --benchmark aloha                # the ALOHA grid (TransferCube mirrored)
 
 See src/priorvla_jax/sim/benchmark.py for the grid and the output layout, docs/benchmark.md for results.
 """

@@ -1,5 +1,6 @@
-"""The benchmark runner end to end on a 1-demo, 2-step, 1-episode grid: cells written, a rerun does nothing,
-the table rendered from the evaluation logs; and its guards (seed overlap, changed settings, unknown cells)."""
+"""The benchmark runner end to end on a 1-demo, 2-step, 1-episode Meta-World grid: cells written, a rerun does
+nothing, the tables rendered from the evaluation logs, the filmstrip; its guards (seed overlap, changed
+settings, unknown cells, a base task as a held-out one); the regimes' demo subsets; the ALOHA grid's configs."""
 
 from __future__ import annotations
 
@@ -7,17 +8,21 @@ import dataclasses
 import json
 import pathlib
 
+import numpy as np
 import pytest
 
 from priorvla_jax import paths
 from priorvla_jax.sim import benchmark as bm
 
+HELDOUT = ("door-lock",)
+BASE_TASKS = ("drawer-close", "door-open")
+
 
 def _tiny_grid(out_dir: pathlib.Path) -> bm.BenchmarkConfig:
     return bm.BenchmarkConfig(
-        out_dir=str(out_dir), pool_episodes=1, fewshot_episodes=1, regimes=("fewshot",),
-        main_methods=("priorvla_sim",), fewshot_methods=(), steps=2, main_eval_episodes=1, other_eval_episodes=1,
-        base_task_episodes=1, max_steps=30,
+        benchmark="metaworld", out_dir=str(out_dir), tasks=HELDOUT, demos=(1,), steps=(2,), other_demos=(),
+        main_methods=("priorvla",), other_methods=(), main_eval_episodes=1, other_eval_episodes=1,
+        base_tasks=BASE_TASKS, base_task_episodes=2, max_steps=20,
     )
 
 
@@ -28,34 +33,51 @@ def _logged(eval_dir: pathlib.Path, task: str, mode: str) -> tuple[int, int]:
     return sum(bool(r["success"]) for r in rows), len(rows)
 
 
+def _row(report: str, method: str, regime: str) -> list[str]:
+    line = next(line for line in report.splitlines() if line.startswith(f"| {method} | {regime} |"))
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
 def test_grid_end_to_end_and_resume(tmp_path):
     bench = _tiny_grid(tmp_path / "bench")
+    base_k = json.loads((bench.base_path / "made.json").read_text())["evaluation"]["execute_steps"]
     messages: list[str] = []
     report = bm.run(bench, log=messages.append)
 
-    assert any(m.startswith("training priorvla_sim (fewshot, 1 demos) for 2 steps") for m in messages)
-    run_dir = tmp_path / "bench" / "checkpoints" / "priorvla_sim" / "fewshot"
+    assert any(m.startswith("training priorvla_mw (fewshot1, 1 demos per task) for 2 steps") for m in messages)
+    run_dir = tmp_path / "bench" / "checkpoints" / "priorvla_mw" / "fewshot1"
     assert (run_dir / "2" / "params").is_dir()
-    assert json.loads((run_dir / "episodes.json").read_text())["episodes"] == [0]  # the 1-demo subset
+    assert json.loads((run_dir / "episodes.json").read_text())["episodes"] == [0]  # the pool's one demo
     cells = bm.load_cells(bench)
-    assert set(cells) == {("base", "none"), ("priorvla_sim", "fewshot")}
+    assert set(cells) == {("base", "none"), ("priorvla", "fewshot1")}
     for (method, regime), rec in cells.items():
         cell = bench.cell_dir(method, regime)
-        for mode in ("easy", "hard"):
-            k, n = _logged(cell / "downstream", bench.task, mode)
-            assert n == 1
-            assert f"({k}/{n})" in bm._cell_text(bm._row_of(rec["downstream"], bench.task, mode))
-        k = sum(_logged(cell / "base_tasks", t, "hard")[0] for t in ("transfer_cube", "insertion"))
-        row = next(line for line in report.splitlines() if line.startswith(f"| {method} |"))
-        assert [c.strip() for c in row.strip("|").split("|")][3].endswith(f"({k}/2)")  # the base tasks, pooled
-    assert rec["steps"] == 2 and rec["demos"] == 1 and rec["train_s"] > 0
+        row = _row(report, method, regime)
+        for mode, col in (("easy", 3), ("hard", 4)):
+            k, n = _logged(cell / "heldout", HELDOUT[0], mode)
+            assert n == 1 and row[col].endswith(f"({k}/1)"), row
+        k = sum(_logged(cell / "base_tasks", t, "hard")[0] for t in BASE_TASKS)
+        assert row[5].endswith(f"({k}/2)"), row  # the base tasks, pooled: 1 seed of each
+        # The user's cap; the base's k (its made.json's, chosen on validation seeds).
+        assert rec["evaluation"] == {"execute_steps": base_k, "max_steps": 20, "height": 112, "width": 112}
+    assert rec["steps"] == 2 and rec["demos_per_task"] == 1 and rec["train_s"] > 0
     assert (tmp_path / "bench" / bm.REPORT_PLOT).is_file()
+    # The headline method's filmstrip: FILMSTRIP_FRAMES frames of a Hard episode side by side, not blank.
+    strip_path = bench.cell_dir("priorvla", "fewshot1") / bm.FILMSTRIP_FILE
+    from PIL import Image
+
+    strip = np.asarray(Image.open(strip_path))
+    h, w = bm.FILMSTRIP_SIZE
+    meta = json.loads(strip_path.with_suffix(".json").read_text())
+    assert strip.shape == (h, w * len(meta["frames"]), 3) and len(meta["frames"]) == bm.FILMSTRIP_FRAMES
+    assert meta["mode"] == "hard" and meta["frames"][-1] == meta["steps"] and strip.std() > 10
+    assert not (bench.cell_dir("base", "none") / bm.FILMSTRIP_FILE).exists()
 
     stamps = {p: p.stat().st_mtime_ns for p in (tmp_path / "bench").rglob("*") if p.is_file()
               and p.name != bm.REPORT_FILE and p.name != bm.REPORT_PLOT}
     messages.clear()
     assert bm.run(bench, log=messages.append) == report
-    assert not [m for m in messages if m.startswith(("training", "evaluating"))], messages
+    assert not [m for m in messages if m.startswith(("training", "evaluating", "Easy demo pool"))], messages
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
 
     docs = tmp_path / "benchmark.md"
@@ -65,25 +87,63 @@ def test_grid_end_to_end_and_resume(tmp_path):
     assert "old table" not in text and text.startswith("intro\n") and text.endswith("after\n")
     assert bm.report_table(bench, cells) in text
 
-    with pytest.raises(ValueError, match="other settings"):
-        bm.run(dataclasses.replace(bench, steps=3))
+    with pytest.raises(ValueError, match=r"other settings .*\['steps'\] differ"):
+        bm.run(dataclasses.replace(bench, steps=(3,)))
 
 
-def test_grid_guards(tmp_path):
+def test_grid_guards():
     with pytest.raises(ValueError, match="overlap the evaluation seeds"):
-        bm.BenchmarkConfig(pool_seed=10_020)
+        bm.BenchmarkConfig(pool_seed=10_010)
     with pytest.raises(ValueError, match="unknown cells"):
-        bm.BenchmarkConfig(only=("priorvla_sim/large",))
-    with pytest.raises(ValueError, match="not a downstream task"):
-        bm.BenchmarkConfig(task="transfer_cube")
+        bm.BenchmarkConfig(only=("priorvla/large",))
+    with pytest.raises(ValueError, match="base's own pretraining tasks"):
+        bm.BenchmarkConfig(tasks=("drawer-open",))
+    with pytest.raises(ValueError, match="unknown metaworld tasks"):
+        bm.BenchmarkConfig(tasks=("door-lock-v3",))
+    with pytest.raises(ValueError, match="ascending"):
+        bm.BenchmarkConfig(demos=(10, 5), steps=(1, 1))
+    with pytest.raises(ValueError, match="give steps too"):
+        bm.BenchmarkConfig(demos=(5, 50))
+    with pytest.raises(ValueError, match="not model variants"):
+        bm.BenchmarkConfig(main_methods=("priorvla_mw",))
+    with pytest.raises(ValueError, match="other_demos .7. are not regimes"):
+        bm.BenchmarkConfig(other_demos=(7,))
+    with pytest.raises(ValueError, match="unknown benchmark"):
+        bm.BenchmarkConfig(benchmark="robotwin")
+
+
+def test_metaworld_grid_defaults():
+    """The issue's grid: the 5 ML45 test tasks, 5 / 10 / 50 demos, headline cells 100 episodes per mode, the
+    others 50, every method from the shipped base with the same steps within a regime."""
+    from priorvla_jax.sim.metaworld import tasks
+
     grid = bm.BenchmarkConfig()
-    assert ("pi05_lora_sim", "fewshot") in grid.cells() and ("pi05_lora_sim", "standard") not in grid.cells()
-    assert grid.eval_episodes("priorvla_sim") == 100 and grid.eval_episodes("pi05_lora_sim") == 50
-    config = bm.train_config(grid, "pi05_full_sim", "fewshot")
-    assert config.data.dataset.num_episodes == 10 and config.data.dataset.root == str(grid.pool_dir)
-    assert config.optimizer.decay_steps == grid.steps == config.num_train_steps
+    assert grid.tasks == tasks.ml45_split()["test"] and not set(grid.tasks) & set(tasks.BASE_TASKS)
+    assert grid.regimes() == ("fewshot5", "fewshot10", "standard")
+    assert ("pi05_lora", "fewshot10") in grid.cells() and ("pi05_lora", "fewshot5") not in grid.cells()
+    assert [r for m, r in grid.cells() if m == "priorvla"] == ["fewshot5", "fewshot10", "standard"]
+    assert len(grid.eval_seeds("priorvla")) * len(grid.tasks) == 100
+    assert len(grid.eval_seeds("pi05_lora")) * len(grid.tasks) == 50
+    assert len(grid.base_task_seeds()) * len(grid.base_tasks) >= 50 and grid.base_tasks == tasks.BASE_TASKS
+    for regime in grid.regimes():
+        configs = [bm.train_config(grid, m, regime) for m in ("priorvla", "pi05_full", "priorvla_no_pe")]
+        assert {c.num_train_steps for c in configs} == {grid.regime_steps(regime)}
+        assert len({(c.optimizer.peak_lr, c.optimizer.warmup_steps, c.optimizer.decay_steps, c.loader.global_batch_size)
+                    for c in configs}) == 1
+        for c in configs:
+            assert c.weights.path == str(paths.REPO_ROOT / "pretrained/pi05_mw_base/params")
+            assert c.data.dataset.root == str(grid.pool_dir)
+    per_task = {r: bm.train_config(grid, "priorvla", r).data.dataset.episodes_per_task for r in grid.regimes()}
+    assert per_task == {"fewshot5": 5, "fewshot10": 10, "standard": None}  # standard: the whole pool of 50
+
+
+def test_aloha_grid_configs():
+    grid = bm.BenchmarkConfig(benchmark="aloha")
+    assert grid.tasks == ("transfer_cube_mirrored",) and grid.regimes() == ("fewshot10", "standard")
+    config = bm.train_config(grid, "pi05_full", "fewshot10")
+    assert config.name == "pi05_full_sim" and config.data.dataset.episodes_per_task == 10
     assert config.weights.path == str(paths.REPO_ROOT / "pretrained/pi05_sim_base/params")
-    assert bm.train_config(grid, "pi05_full_sim", "standard").data.dataset.num_episodes == 50
+    assert grid.config_name("base") == "pi05_sim_base" and grid.out_dir == "benchmarks/aloha"
 
 
 def test_the_shipped_base_is_found_from_any_directory(tmp_path, monkeypatch):
@@ -93,10 +153,10 @@ def test_the_shipped_base_is_found_from_any_directory(tmp_path, monkeypatch):
 
     monkeypatch.chdir(tmp_path)
     bench = _tiny_grid(pathlib.Path("bench"))
-    config = bm.train_config(bench, "priorvla_sim", "fewshot")
+    config = bm.train_config(bench, "priorvla", "fewshot1")
     assert pathlib.Path(config.weights.path).is_dir(), config.weights.path
     assert (pathlib.Path(config.data.base_checkpoint_dir) / "assets").is_dir(), config.data.base_checkpoint_dir
-    assert config.data.dataset.root == "bench/data/transfer_cube_mirrored_easy"
+    assert config.data.dataset.root == "bench/data/easy"
 
     class Loaded(Exception):
         pass
@@ -108,4 +168,4 @@ def test_the_shipped_base_is_found_from_any_directory(tmp_path, monkeypatch):
     with pytest.raises(Loaded) as loaded:
         bm.run_cell(bench, bm.BASE_METHOD, "none", log=lambda _: None)
     config_name, checkpoint = loaded.value.args
-    assert config_name == bm.BASE_CONFIG and (checkpoint / "params").is_dir(), checkpoint
+    assert config_name == "pi05_mw_base" and (checkpoint / "params").is_dir(), checkpoint

@@ -3,20 +3,38 @@
 `pi05_mw_base`: pi0.5 ("pi05_mw") trained from scratch on scripted demos of the base's ML45 train tasks
 (sim/metaworld/tasks.BASE_TASKS) in Easy and Hard train-pool scenes (scripts/pretrain_mw_base.py); the
 result ships in pretrained/pi05_mw_base/ (params/, assets/metaworld/norm_stats.json, made.json).
+`<variant>_mw` (one per model variant, listed in `MW_CONFIGS`): adapts that base on Easy demos of the ML45
+held-out test tasks (sim/metaworld/tasks.ml45_split()["test"]), all of them in one run with a prompt per task;
+the base's norm stats are reused, as a frozen Prior Expert expects the normalisation it was trained with.
 
     python scripts/pretrain_mw_base.py          # demos, norm stats, pretraining, export (one run)
+    python scripts/quickstart.py                # priorvla_mw on 5 demos per held-out task, evaluated
+    python scripts/sim_benchmark.py             # the grid: every method x regime (docs/benchmark.md)
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 from priorvla_jax.data.data_config import DataConfig, LoaderConfig
 from priorvla_jax.data.lerobot_source import DatasetSpec
 from priorvla_jax.data.tokenizer import METAWORLD_TOKENIZER_PATH
-from priorvla_jax.training.configs.base import OptimizerConfig, TrainConfig, model_base, register, spec
+from priorvla_jax.training.configs.base import (
+    OptimizerConfig,
+    TrainConfig,
+    WeightsConfig,
+    capped_queries,
+    check_one_per_variant,
+    model_base,
+    register,
+    spec,
+    variant_of,
+)
 
 MW_BASE = model_base("pi05_mw")
 MW_BASE_DIR = "pretrained/pi05_mw_base"
 MW_PRETRAIN_DATA = "data/metaworld_base"
+MW_ADAPT_DATA = "data/metaworld_heldout_easy"  # Easy demos of the held-out tasks (scripts/quickstart.py)
 # Demos and evaluation render the camera at this size (the model's own).
 MW_DEMO_SIZE = (112, 112)
 MW_CAMERAS = ("corner",)  # the env's cameras the base sees (the policy's base camera first)
@@ -41,6 +59,24 @@ _MW_DATA = DataConfig(
     image_size=MW_BASE.image_resolution,
 )
 
+MW_CONFIGS = (
+    "priorvla_mw",
+    "priorvla_no_pe_mw",
+    "priorvla_random_pe_mw",
+    "priorvla_trainable_pe_mw",
+    "priorvla_no_sq_mw",
+    "priorvla_no_mq_mw",
+    "priorvla_no_aq_mw",
+    "priorvla_no_queries_mw",
+    "priorvla_frozen_vit_mw",
+    "pi05_full_mw",
+    "pi05_lora_mw",
+)
+check_one_per_variant(MW_CONFIGS, "_mw")
+# Adaptation steps of every `<variant>_mw` config (the cosine decays over them); the benchmark's regimes set
+# their own (sim/benchmark.py), the same for every method within a regime.
+MW_ADAPT_STEPS = 1500
+
 
 def mw_base() -> TrainConfig:
     return TrainConfig(
@@ -59,4 +95,24 @@ def mw_base() -> TrainConfig:
     )
 
 
+def mw_adapt(name: str) -> TrainConfig:
+    """The variant the name starts with, adapting the shipped Meta-World base on Easy held-out-task demos."""
+    return TrainConfig(
+        name=name,
+        model=capped_queries(spec(variant_of(name, "_mw"), MW_BASE), 8),
+        data=dataclasses.replace(_MW_DATA, dataset=DatasetSpec(root=MW_ADAPT_DATA), base_checkpoint_dir=MW_BASE_DIR),
+        loader=LoaderConfig(global_batch_size=32, **_MW_LOADER),
+        optimizer=OptimizerConfig(peak_lr=2e-4, decay_lr=2e-5, warmup_steps=100, decay_steps=MW_ADAPT_STEPS,
+                                  weight_decay=1e-4),
+        weights=WeightsConfig("openpi", f"{MW_BASE_DIR}/params"),
+        num_train_steps=MW_ADAPT_STEPS,
+        ema_decay=0.99,
+        log_interval=50,
+        save_interval=250,
+        keep_period=None,
+    )
+
+
 register(mw_base())
+for _name in MW_CONFIGS:
+    register(mw_adapt(_name))
