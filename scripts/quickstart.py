@@ -1,72 +1,91 @@
-"""The README's main job: adapt the shipped simulated-ALOHA pi0.5 base with PriorVLA, on the CPU, no downloads.
+"""The README's main job: adapt the shipped Meta-World pi0.5 base with PriorVLA to five tasks it never saw, on
+the CPU, no downloads, and say how well it does.
 
-1. Easy-scene scripted demos of both tasks (TransferCube, Insertion) to data/aloha_sim_easy_adapt, if missing
-   (seeds from 1000: apart from the base's pretraining seeds, 0..~100, and the evaluation seeds, 10000+);
-2. the tiny PriorVLA (`priorvla_sim`) initialised from pretrained/pi05_sim_base (PE = the base's action
-   expert, frozen; AE = a copy; fresh queries) and trained on them with the progress bar; the base's norm
-   stats are reused; a rerun resumes;
-3. prints the two commands that serve the checkpoint and evaluate it in Easy and Hard scenes.
+1. Easy-scene scripted demos of the ML45 held-out test tasks (bin-picking, box-close, hand-insert, door-lock,
+   door-unlock), 5 per task -> data/metaworld_heldout_easy, if missing (seeds from 20000: apart from the
+   base's demos, the validation seeds 5000+ and the evaluation seeds 10000+);
+2. PriorVLA (`priorvla_mw`) initialised from pretrained/pi05_mw_base (PE = the base's action expert, frozen;
+   AE = a copy; fresh queries), trained on all five tasks together (a prompt per task); the base's norm stats
+   are reused; a rerun resumes;
+3. closed-loop evaluation on new seeds: 10 Easy and 10 Hard (held-out appearance pool) episodes, pooled over
+   the five tasks, with videos; prints the success table with Wilson 95% intervals and where the videos are.
 
-    python scripts/quickstart.py [--episodes-per-task 10] [--steps 600]
+It is the benchmark grid's runner (sim/benchmark.py) on one cell; `--config-name pi05_full_mw` runs the full
+fine-tuning baseline the same way, on the same demos, steps and seeds.
+
+    python scripts/quickstart.py [--config-name priorvla_mw] [--demos-per-task 5] [--steps 600]
 """
 
 from __future__ import annotations
 
-import dataclasses
 import pathlib
 import time
 
-CONFIG = "priorvla_sim"
-EXP_NAME = "quickstart"
-START_SEED = 1000
+CONFIG = "priorvla_mw"
+OUT_DIR = "runs/quickstart"
+# Training steps of the main job: what fits its ~10 minutes on 2 cores (docs/benchmark.md has the grid's).
+STEPS = 600
 
 
-def main(episodes_per_task: int = 10, steps: int | None = None, config_name: str = CONFIG, exp_name: str = EXP_NAME,
-         checkpoint_dir: str = "checkpoints", dataset_root: str | None = None) -> pathlib.Path:
-    """The README's main job: adapt the shipped simulated-ALOHA pi0.5 base with PriorVLA, on the CPU, no downloads.
+def bench_config(config_name: str, demos_per_task: int, steps: int, episodes: int, out_dir: str,
+                 save_videos: bool = True, dataset_root: str | None = None, max_steps: int | None = None):
+    from priorvla_jax.sim.benchmark import BenchmarkConfig
+    from priorvla_jax.training import config as config_lib
+    from priorvla_jax.training.configs import metaworld as mw
+    from priorvla_jax.training.configs.base import variant_of
+
+    config_lib.get_config(config_name)  # an unknown name fails here, with the closest names
+    variant = variant_of(config_name, "_mw")
+    return BenchmarkConfig(
+        benchmark="metaworld", out_dir=f"{out_dir}/{config_name}", pool_dir=dataset_root or mw.MW_ADAPT_DATA,
+        demos=(demos_per_task,), steps=(steps,), main_methods=(variant,), other_methods=(), other_demos=(),
+        include_base=False, main_eval_episodes=episodes, other_eval_episodes=episodes, base_task_episodes=0,
+        save_videos=save_videos, max_steps=max_steps,
+    )
+
+
+def main(config_name: str = CONFIG, demos_per_task: int = 5, steps: int = STEPS, episodes: int = 10,
+         out_dir: str = OUT_DIR, save_videos: bool = True, dataset_root: str | None = None,
+         max_steps: int | None = None) -> dict:
+    """The README's main job: PriorVLA adapts the shipped Meta-World base to 5 held-out tasks, then evaluated.
 
     Args:
-        episodes_per_task: Easy demos per task to adapt on.
-        steps: training steps (default: the config's).
-        config_name: which `<variant>_sim` config to run (pi05_full_sim: the full fine-tuning baseline).
-        exp_name: experiment name under checkpoints/<config>/.
-        checkpoint_dir: root of the checkpoints.
-        dataset_root: where the demos go (default: the config's, data/aloha_sim_easy_adapt).
+        config_name: which `<variant>_mw` config to run (pi05_full_mw: the full fine-tuning baseline).
+        demos_per_task: Easy demos of each held-out task to adapt on.
+        steps: training steps (the learning-rate schedule decays over them).
+        episodes: evaluation episodes per mode (Easy, Hard), pooled over the held-out tasks.
+        out_dir: the run goes to <out_dir>/<config_name>/ (checkpoints, evaluation folders, report.md).
+        save_videos: write every evaluation episode's video.
+        dataset_root: where the demos go (default data/metaworld_heldout_easy).
+        max_steps: episode cap (default: the base's made.json, 200).
     """
-    from priorvla_jax.data.lerobot_source import DatasetSpec
-    from priorvla_jax.sim import demos, scenes
-    from priorvla_jax.training import config as config_lib
-    from priorvla_jax.training.checkpoints import experiment_dir, saved_steps
-    from priorvla_jax.training.trainer import train
+    from priorvla_jax.sim import benchmark as bm
 
-    config = config_lib.get_config(config_name)
-    root = pathlib.Path(dataset_root or config.data.dataset.root)
-    config = dataclasses.replace(
-        config, exp_name=exp_name, checkpoint_dir=checkpoint_dir,
-        data=dataclasses.replace(config.data, dataset=DatasetSpec(root=str(root))),
-        **({"num_train_steps": steps} if steps is not None else {}),
-    )
-    base = pathlib.Path(config.weights.path).parent
+    bench = bench_config(config_name, demos_per_task, steps, episodes, out_dir, save_videos, dataset_root, max_steps)
+    base = bench.base_path
     if not (base / "params").is_dir():
-        raise FileNotFoundError(f"the pretrained sim base was looked for at {base}/params; it ships with the "
-                                f"repository (make it anew with scripts/pretrain_sim_base.py)")
+        raise FileNotFoundError(f"the pretrained Meta-World base was looked for at {base}/params; it ships with the "
+                                f"repository (make it anew with scripts/pretrain_mw_base.py)")
     t0 = time.perf_counter()
-    h, w = config_lib.SIM_DEMO_SIZE
-    print(f"[1/2] Easy demos, {episodes_per_task} per task -> {root}")
-    demos.generate(root, tasks=scenes.BASE_TASKS, mode="easy", num_episodes=episodes_per_task,
-                   start_seed=START_SEED, height=h, width=w, workers=2)
-    exp = experiment_dir(config.checkpoint_dir, config.name, exp_name)
-    print(f"[2/2] adapting {base} with {config.name} for {config.num_train_steps} steps -> {exp}")
-    result = train(config, resume=bool(saved_steps(exp)))
-    ckpt = result["exp_dir"] / str(saved_steps(result["exp_dir"])[-1])
-    k = config_lib.SIM_EXECUTE_STEPS
-    print(f"done in {time.perf_counter() - t0:.0f} s: checkpoint {ckpt}")
-    print("serve it:")
-    print(f"  python serve_policy.py --config {config.name} --checkpoint {ckpt} --param-dtype float32 --port 8000")
-    print("evaluate it (another shell; Easy and Hard-eval scenes, both tasks, resumable):")
-    print(f"  python scripts/evaluate.py --port 8000 --out-dir eval/{config.name}_{exp_name} --execute-steps {k} "
-          f"--height {h} --width {w} --seeds 10000 10001 10002 10003 10004 10005 10006 10007 10008 10009")
-    return ckpt
+    print(f"adapting {base} with {config_name} on {demos_per_task} Easy demos of each of {list(bench.tasks)}, "
+          f"{steps} steps; then {episodes} Easy + {episodes} Hard episodes -> {bench.out_dir}", flush=True)
+    bm.run(bench, log=lambda m: print(m, flush=True), progress=True)
+    (method, regime), = bench.cells()
+    record = bm.load_cells(bench)[(method, regime)]
+    cell = bench.cell_dir(method, regime)
+    checkpoint = pathlib.Path(record["checkpoint"])
+    print(f"\ndone in {time.perf_counter() - t0:.0f} s (training {record['train_s']:.0f} s, evaluation "
+          f"{record['eval_s']:.0f} s in the run that made them)\n")
+    print("success rate [Wilson 95%] (successes/episodes), new seeds; Hard = held-out appearances:\n")
+    print(bm.report_table(bench, {(method, regime): record}))
+    print("\nper task:\n")
+    print(bm.per_task_table(bench, {(method, regime): record}))
+    if save_videos:
+        print(f"\nvideos: {cell / 'heldout' / 'videos'}/")
+    print(f"filmstrip of a Hard episode: {cell / bm.FILMSTRIP_FILE}")
+    print(f"checkpoint: {checkpoint}; serve it:")
+    print(f"  python serve_policy.py --config {config_name} --checkpoint {checkpoint} --param-dtype float32 --port 8000")
+    return record
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ steps: demos are generated when missing, training starts from the right weights,
 serve_policy.py and the evaluation client read."""
 
 import json
+import pathlib
 
 import ml_dtypes
 import numpy as np
@@ -100,25 +101,36 @@ def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
     assert moved and max(np.abs(second[k] - exported[k]).max() for k in moved) < 1e-2
 
 
-def test_main_job_generates_easy_demos_adapts_the_shipped_base_and_prints_both_commands(tmp_path, capsys):
+def test_main_job_adapts_the_shipped_base_to_the_heldout_tasks_and_prints_its_success_table(tmp_path, capsys):
+    """The README's main job on a tiny budget: 1 demo of each held-out task simulated, PriorVLA from the shipped
+    Meta-World base for 2 steps, 1 episode per task and mode evaluated with videos, the table printed from the
+    episode log; a rerun does nothing and prints the same table."""
+    from priorvla_jax.sim.metaworld import tasks
     from scripts import quickstart
 
-    ckpt = quickstart.main(episodes_per_task=1, steps=3, checkpoint_dir=str(tmp_path / "ckpt"),
-                                      dataset_root=str(tmp_path / "easy"))
+    kw = dict(demos_per_task=1, steps=2, episodes=1, out_dir=str(tmp_path / "runs"),
+              dataset_root=str(tmp_path / "easy"), max_steps=12)
+    record = quickstart.main(**kw)
     out = capsys.readouterr().out
+    heldout = tasks.ml45_split()["test"]
     info = json.loads((tmp_path / "easy" / "meta" / "info.json").read_text())
-    assert info["total_episodes"] == 2
-    staged = sorted(p.name for p in (tmp_path / "easy.staging").glob("*.npz"))
-    assert staged == ["insertion_seed_0000001000.npz", "transfer_cube_seed_0000001000.npz"]
-    assert ckpt.name == "3" and (ckpt / "params").is_dir()
-    assert (ckpt / "assets" / "trossen" / "norm_stats.json").is_file()
-    assert f"python serve_policy.py --config priorvla_sim --checkpoint {ckpt}" in out
-    from priorvla_jax.training import config as config_lib
-
-    h, w = config_lib.SIM_DEMO_SIZE
-    assert "python scripts/evaluate.py --port 8000" in out
-    assert f"--execute-steps {config_lib.SIM_EXECUTE_STEPS} --height {h} --width {w}" in out
-    # A rerun finds the demos and the finished run: nothing is simulated, the same checkpoint comes back.
-    again = quickstart.main(episodes_per_task=1, steps=3, checkpoint_dir=str(tmp_path / "ckpt"),
-                                       dataset_root=str(tmp_path / "easy"))
-    assert again == ckpt and "nothing to do" in capsys.readouterr().out
+    assert info["total_episodes"] == len(heldout) == 5
+    staged = sorted(p.name.split("_seed")[0].removesuffix("_easy") for p in (tmp_path / "easy.staging").rglob("*.npz"))
+    assert sorted(set(staged)) == sorted(heldout)  # (a failed seed stays staged beside the kept one)
+    cell = tmp_path / "runs" / "priorvla_mw" / "cells" / "priorvla" / "fewshot1"
+    rows = [json.loads(line) for line in (cell / "heldout" / "episodes.jsonl").read_text().splitlines()]
+    assert sorted((r["task"], r["mode"]) for r in rows) == sorted((t, m) for t in heldout for m in ("easy", "hard"))
+    for mode in ("easy", "hard"):
+        k = sum(bool(r["success"]) for r in rows if r["mode"] == mode)
+        line = next(x for x in out.splitlines() if x.startswith("| priorvla | fewshot1 |"))
+        assert f"({k}/5)" in line.split("|")[4 if mode == "easy" else 5], line
+    assert len(list((cell / "heldout" / "videos").glob("*.mp4"))) == 10
+    assert f"videos: {cell / 'heldout' / 'videos'}/" in out
+    ckpt = pathlib.Path(record["checkpoint"])
+    assert ckpt.name == "2" and (ckpt / "params").is_dir() and (ckpt / "assets" / "metaworld" / "norm_stats.json").is_file()
+    assert f"python serve_policy.py --config priorvla_mw --checkpoint {ckpt}" in out
+    again = quickstart.main(**kw)
+    out2 = capsys.readouterr().out
+    assert again == record and not [x for x in out2.splitlines() if x.startswith(("training ", "evaluating "))]
+    table = [x for x in out.splitlines() if x.startswith("| priorvla |")]
+    assert table and table == [x for x in out2.splitlines() if x.startswith("| priorvla |")]

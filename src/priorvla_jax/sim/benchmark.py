@@ -340,7 +340,8 @@ def train_config(bench: BenchmarkConfig, method: str, regime: str):
     )
 
 
-def _trained_checkpoint(bench: BenchmarkConfig, method: str, regime: str, log) -> tuple[pathlib.Path, float]:
+def _trained_checkpoint(bench: BenchmarkConfig, method: str, regime: str, log,
+                        progress: bool = False) -> tuple[pathlib.Path, float]:
     from priorvla_jax.training import checkpoints
     from priorvla_jax.training.trainer import train
 
@@ -351,7 +352,7 @@ def _trained_checkpoint(bench: BenchmarkConfig, method: str, regime: str, log) -
     if not done or done[-1] < config.num_train_steps:
         log(f"training {config.name} ({regime}, {bench.regime_demos(regime)} demos per task) for "
             f"{config.num_train_steps} steps")
-        train(config, resume=bool(done), progress=False)
+        train(config, resume=bool(done), progress=progress)
     return exp / str(config.num_train_steps), time.perf_counter() - t0
 
 
@@ -369,8 +370,10 @@ def evaluations(bench: BenchmarkConfig, method: str, cell: pathlib.Path) -> dict
     return out
 
 
-def run_cell(bench: BenchmarkConfig, method: str, regime: str, log: Callable[[str], None] = print) -> dict:
-    """Trains (unless the base) and evaluates one cell; writes and returns its cell.json record."""
+def run_cell(bench: BenchmarkConfig, method: str, regime: str, log: Callable[[str], None] = print,
+             progress: bool = False) -> dict:
+    """Trains (unless the base; with a progress bar if `progress`) and evaluates one cell; writes and returns
+    its cell.json record."""
     from priorvla_jax.serving.policy import Policy
     from priorvla_jax.sim.evaluate import evaluate
 
@@ -381,7 +384,7 @@ def run_cell(bench: BenchmarkConfig, method: str, regime: str, log: Callable[[st
     if method == BASE_METHOD:
         checkpoint, train_s = bench.base_path, 0.0
     else:
-        checkpoint, train_s = _trained_checkpoint(bench, method, regime, log)
+        checkpoint, train_s = _trained_checkpoint(bench, method, regime, log, progress)
     t0 = time.perf_counter()
     policy = Policy.from_checkpoint(config_name, checkpoint, param_dtype="float32")
     summaries, settings = {}, {}
@@ -446,15 +449,16 @@ def make_pool(bench: BenchmarkConfig, log: Callable[[str], None] = print) -> pat
     return bench.suite.make_demos(pathlib.Path(bench.pool_dir), tuple(bench.tasks), n, bench.pool_seed)
 
 
-def run(bench: BenchmarkConfig, log: Callable[[str], None] = print) -> str:
-    """The demo pool, then every selected cell not yet finished, then the report. Returns the report text."""
+def run(bench: BenchmarkConfig, log: Callable[[str], None] = print, progress: bool = False) -> str:
+    """The demo pool, then every selected cell not yet finished (training with a progress bar if `progress`),
+    then the report. Returns the report text."""
     check_settings(bench)
     todo = [c for c in bench.selected_cells() if not (bench.cell_dir(*c) / CELL_FILE).is_file()]
     if any(m != BASE_METHOD for m, _ in todo):
         make_pool(bench, log)
     for method, regime in bench.selected_cells():
         t0 = time.perf_counter()
-        run_cell(bench, method, regime, log)
+        run_cell(bench, method, regime, log, progress)
         log(f"cell {method}/{regime} finished ({time.perf_counter() - t0:.0f} s in this run)")
     return write_report(bench)
 
