@@ -210,8 +210,9 @@ class BenchmarkConfig:
         s = suite(self.benchmark)
         out_dir = self.out_dir or f"benchmarks/{self.benchmark}"
         defaults = {"out_dir": out_dir, "pool_dir": str(pathlib.Path(out_dir) / "data" / "easy"),
-                    "tasks": s.heldout_tasks, "demos": s.demos, "steps": s.steps if self.demos is None else None, "other_demos": s.other_demos,
-                    "base_tasks": s.base_tasks, "base_task_episodes": s.base_task_episodes, "base_dir": s.base_dir}
+                    "tasks": s.heldout_tasks, "demos": s.demos, "steps": s.steps if self.demos is None else None,
+                    "other_demos": s.other_demos, "base_tasks": s.base_tasks,
+                    "base_task_episodes": s.base_task_episodes, "base_dir": s.base_dir}
         for name, value in defaults.items():
             if getattr(self, name) is None:
                 object.__setattr__(self, name, value)
