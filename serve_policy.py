@@ -8,4 +8,8 @@ import sys
 from priorvla_jax.serving.cli import main
 
 if __name__ == "__main__":
+    from priorvla_jax.training.host_memory import reexec_with_huge_pages
+
+    reexec_with_huge_pages()
+
     sys.exit(main())

@@ -91,4 +91,8 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
+    from priorvla_jax.training.host_memory import reexec_with_huge_pages
+
+    reexec_with_huge_pages()
+
     main()

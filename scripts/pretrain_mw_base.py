@@ -154,4 +154,8 @@ def main(
 if __name__ == "__main__":
     import tyro
 
+    from priorvla_jax.training.host_memory import reexec_with_huge_pages
+
+    reexec_with_huge_pages()
+
     tyro.cli(main)

@@ -91,4 +91,7 @@ def main(config_name: str = CONFIG, demos_per_task: int = 5, steps: int = STEPS,
 if __name__ == "__main__":
     import tyro
 
+    from priorvla_jax.training.host_memory import reexec_with_huge_pages
+
+    reexec_with_huge_pages()
     tyro.cli(main)

@@ -29,4 +29,7 @@ def main(bench: BenchmarkConfig, report_only: bool = False, docs: str | None = N
 if __name__ == "__main__":
     import tyro
 
+    from priorvla_jax.training.host_memory import reexec_with_huge_pages
+
+    reexec_with_huge_pages()
     tyro.cli(main, config=(tyro.conf.OmitArgPrefixes,))
