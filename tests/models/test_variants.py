@@ -181,3 +181,29 @@ def test_pi05_with_frozen_vision_freezes_exactly_siglip():
         want_frozen = path.startswith("PaliGemma/img/")
         assert (param_labels.label_path(frozen, path).optimizer == "frozen") == want_frozen, path
         assert param_labels.label_path(full, path).optimizer == "trainable", path
+
+
+def test_priorvla_trainable_embedder_trains_the_prompt_rows_and_nothing_else_of_the_vlm(make_observation, tiny_superset):
+    """The diagnostic adds exactly the token table to PriorVLA's trainable set, and the loss's gradient
+    reaches exactly the rows of the tokens in the prompts (the other rows are never looked up)."""
+    from priorvla_jax.training import state as state_lib
+
+    base = model_configs.get_model_config("pi05_tiny")
+    spec = dataclasses.replace(variants.get_variant("priorvla", base), trainable_embedder=True)
+    model = specs.build_model(spec)
+    shapes = tree_paths.flatten(model.param_shapes())
+    params = tree_paths.unflatten({p: tiny_superset[p] for p in shapes})
+    table = "PaliGemma/llm/embedder/input_embedding"
+    trainable, _, _ = state_lib.split(spec, params)
+    assert {param_labels.label_path(spec, p).report for p in trainable} == PRIORVLA_TRAINED | {"embedder"}
+    plain = variants.get_variant("priorvla", base)
+    assert [p for p in shapes if param_labels.label_path(plain, p) != param_labels.label_path(spec, p)] == [table]
+
+    obs = make_observation(base, batch=2, seed=1)
+    actions = jax.random.uniform(jax.random.key(2), (2, base.action_horizon, base.action_dim), minval=-1, maxval=1)
+    loss = lambda p: jnp.mean(model.compute_loss(p, jax.random.key(3), obs, actions))  # noqa: E731
+    grad = np.asarray(tree_paths.flatten(jax.jit(jax.grad(loss))(params))[table])
+    used = np.unique(np.asarray(obs.tokenized_prompt)[np.asarray(obs.tokenized_prompt_mask)])
+    rows_with_grad = np.flatnonzero(np.any(grad != 0, axis=1))
+    assert rows_with_grad.size and set(rows_with_grad) <= set(np.unique(np.asarray(obs.tokenized_prompt)))
+    assert set(used) <= set(rows_with_grad)

@@ -7,7 +7,7 @@ spec) and a parameter tree (arrays or ShapeDtypeStructs). Every leaf gets a `Lab
   `action_queries` (each with its own learning-rate multiplier, `OptimizerConfig.lr_multipliers`) or `trainable` (x1.0);
 - `report`: `vision`, `vlm`, `prior_expert`, `prior_projections`, `adaptation_expert`,
   `adaptation_projections`, `scene_queries`, `motor_queries`, `action_queries`, `action_expert`,
-  `projections`, `lora`.
+  `projections`, `lora`, `embedder` (PriorVLA's `trainable_embedder` diagnostic only).
 
 The optimiser (training) and the summary command both read these labels.
 """
@@ -62,6 +62,8 @@ def label_path(spec: ModelSpec, path: str) -> Label:
     if is_img:
         return Label("trainable" if spec.trainable_vision else "frozen", "vision")
     if is_llm:
+        if parts[2] == "embedder" and spec.trainable_embedder:
+            return Label("trainable", "embedder")
         expert = _expert_of(path)
         if expert == priorvla.VLM:
             return Label("frozen", "vlm")

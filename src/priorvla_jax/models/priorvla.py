@@ -62,6 +62,10 @@ class PriorVLAConfig:
     random_pe_seed: int = 0  # seed of the Random-PE re-draw
     trainable_prior_expert: bool = False  # train the PE and its projections too (the Trainable-PE ablation)
     trainable_vision: bool = True  # train SigLIP (False: the Frozen-ViT ablation)
+    # A diagnostic, not in the paper: train the VLM's token embeddings (`embedder/input_embedding`, reported as
+    # `embedder`); the rest of the VLM stays frozen. Shows whether prompt word pieces that the base never trained
+    # (a tiny base's frozen embedder holds them at their random init) are what limits the adaptation.
+    trainable_embedder: bool = False
 
     def __post_init__(self):
         for name in ("n_sq", "n_mq", "n_aq"):
