@@ -81,13 +81,14 @@ def ml10_split() -> dict[str, tuple[str, ...]]:
     return {k: tuple(_strip(n) for n in ML10_V3[k]) for k in ("train", "test")}
 
 
-# The base's pretraining tasks: the ML45 train tasks of the easy group, whose goal the camera shows, minus
-# reach and reach-wall (the goal is a 3-5 pixel marker floating in the air that one camera cannot place in
-# depth), door-close and plate-slide (left out of the first base when an env bug hid the goal from the
-# scripted policies after the first step and they failed there; docs/metaworld.md). Never an ML45 test task.
+# The base's pretraining tasks: 20 ML45 train tasks whose goal the camera shows. The easy group minus reach and
+# reach-wall (the goal is a 3-5 pixel marker floating in the air that one camera cannot place in depth) and minus
+# dial-turn, handle-pull, handle-pull-side, lever-pull and peg-unplug-side (0/3 Easy on the validation seeds for
+# both earlier bases: the arm reaches the part and stalls at contact), plus coffee-push (medium group).
+# Never an ML45 test task (docs/metaworld.md).
 BASE_TASKS = (
     "button-press", "button-press-topdown", "button-press-topdown-wall", "button-press-wall", "coffee-button",
-    "dial-turn", "door-open", "drawer-close", "drawer-open", "faucet-close", "faucet-open", "handle-press",
-    "handle-press-side", "handle-pull", "handle-pull-side", "lever-pull", "peg-unplug-side", "plate-slide-back",
-    "plate-slide-back-side", "plate-slide-side", "window-close", "window-open",
+    "coffee-push", "door-close", "door-open", "drawer-close", "drawer-open", "faucet-close", "faucet-open",
+    "handle-press", "handle-press-side", "plate-slide", "plate-slide-back", "plate-slide-back-side",
+    "plate-slide-side", "window-close", "window-open",
 )

@@ -84,10 +84,11 @@ def mw_base() -> TrainConfig:
         model=spec("pi05_full", MW_BASE),
         data=_MW_DATA,
         loader=LoaderConfig(global_batch_size=32, **_MW_LOADER),
-        optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=300, decay_steps=12000, weight_decay=1e-4),
-        # One annealed cosine that, with the demos, fits the 90-minute budget of a fresh clone on 2 idle cores
-        # (~0.33 s a step at batch 32 with the data pipeline; docs/metaworld.md).
-        num_train_steps=12000,
+        optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=300, decay_steps=10000, weight_decay=1e-4),
+        # One annealed cosine over 7.8 epochs of the 20 tasks' demos (41k frames; the 22-task base had 12,000
+        # steps over 50k, 7.7 epochs): with the demos ~70 minutes on 2 idle cores at ~0.35 s a step with the
+        # data pipeline, ~2 h on a 2.6x slower machine (docs/metaworld.md).
+        num_train_steps=10000,
         ema_decay=0.999,
         log_interval=100,
         save_interval=500,
