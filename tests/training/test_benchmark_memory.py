@@ -1,6 +1,6 @@
 """The memory estimate of scripts/benchmark_training.py compiles the train step ahead of time, on the CPU
 without XLA's CPU-only YNNPACK fusions unless asked; both ways must compile (an option XLA does not know
-would fail here, not in a 5-minute full-size run)."""
+would fail here, not in a 5-minute full-size run). The smallest model does: the options are what is tested."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from scripts import benchmark_training
 
 
 def test_compiled_memory_of_the_tiny_step_with_and_without_cpu_ynn_fusions():
-    cfg = config_lib.get_config("priorvla_tiny")
+    cfg = config_lib.get_config("pi05_full_tiny")
     for ynn in (False, True):
         m = benchmark_training.compiled_memory(cfg, 2, cpu_ynn_fusion=ynn)
         assert m["arguments_gib"] > 0 and m["temp_gib"] > 0

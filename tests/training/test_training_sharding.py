@@ -1,4 +1,5 @@
-"""A 4-device CPU mesh (data x FSDP) and gradient accumulation against one device / one batch.
+"""A 4-device CPU mesh (data x FSDP) against one device: the same losses, gradient norms and weights.
+(Gradient accumulation against one batch: tests/training/test_training_step.py, gradient by gradient.)
 
 Runs in a subprocess because the host-platform device count must be set before JAX starts."""
 
@@ -40,7 +41,6 @@ SCRIPT = textwrap.dedent(
     results = {
         "one_device": run("one", devices=jax.devices()[:1]),
         "mesh": run("mesh", fsdp_devices=2),
-        "accum": run("accum", devices=jax.devices()[:1], grad_accum_steps=2),
     }
     print(json.dumps(results))
     """
@@ -52,7 +52,7 @@ def _rel(a, b):
     return float(abs(a - b).max() / max(abs(b).max(), 1e-12))
 
 
-def test_mesh_and_accumulation_match_one_device(tmp_path):
+def test_mesh_matches_one_device(tmp_path):
     script = tmp_path / "run.py"
     script.write_text(SCRIPT)
     # The script imports the repository's `scripts` package, as pytest's own pythonpath lets the tests do.
@@ -63,10 +63,9 @@ def test_mesh_and_accumulation_match_one_device(tmp_path):
     proc = subprocess.run([sys.executable, str(script), str(tmp_path / "ckpt")], env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
     results = json.loads(proc.stdout.strip().splitlines()[-1])
-    one, mesh, accum = results["one_device"], results["mesh"], results["accum"]
+    one, mesh = results["one_device"], results["mesh"]
     assert any("fsdp" in s for s in mesh["specs"]), mesh["specs"]  # parameters really are sharded
-    for other in (mesh, accum):
-        assert _rel(other["losses"], one["losses"]) <= 1e-5
-        assert _rel(other["grad_norms"], one["grad_norms"]) <= 1e-5
-        for path, x in one["params"].items():
-            assert _rel(other["params"][path], x) <= 1e-5, path
+    assert _rel(mesh["losses"], one["losses"]) <= 1e-5
+    assert _rel(mesh["grad_norms"], one["grad_norms"]) <= 1e-5
+    for path, x in one["params"].items():
+        assert _rel(mesh["params"][path], x) <= 1e-5, path
