@@ -5,7 +5,7 @@
    evaluation seeds, 10000+), noise-injected, rendered at 112x112 -> data/metaworld_base (if missing;
    resumable; both cores simulate);
 2. their norm stats (if missing);
-3. the `pi05_mw_base` config (pi0.5 at ~1.5M parameters from random init), resumable;
+3. the `pi05_mw_base` config (pi0.5 at ~1.8M parameters from random init), resumable;
 4. export of the last checkpoint (EMA weights) to pretrained/pi05_mw_base/: params/, assets/metaworld/
    norm_stats.json and made.json (the recipe, the demo seeds, the final loss and the evaluation settings
    that scripts/evaluate.py reads).

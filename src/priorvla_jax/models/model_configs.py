@@ -48,14 +48,15 @@ MODEL_CONFIGS: dict[str, Pi05Config] = {
         remat="none",
     ),
     # The Meta-World base (pretrained on the CPU, shipped in pretrained/pi05_mw_base): the ALOHA base's
-    # 4-layer experts, one 112x112 camera in 16-pixel patches (49 tokens: the goals and handles span a few
-    # pixels), H = 16 (0.2 s at Meta-World's 80 Hz; its experts finish in 30-160 steps), the Meta-World
-    # tokenizer (768 pieces), whose "Task: ..., State: <4 bins>;\nAction: " of any of the 50 tasks'
-    # sentences for any state holds in 40 tokens (<= 39; the tiny tokenizer's needs 57).
+    # 4-layer experts, one 112x112 camera in 28-pixel patches (16 tokens; on validation seeds as good as
+    # 16-pixel patches' 49 at the same steps, and a faster step: docs/metaworld.md), H = 16 (0.2 s at
+    # Meta-World's 80 Hz; its experts finish in 30-160 steps), the Meta-World tokenizer (768 pieces), whose
+    # "Task: ..., State: <4 bins>;\nAction: " of any of the 50 tasks' sentences for any state holds in 40
+    # tokens (<= 39; the tiny tokenizer's needs 57).
     "pi05_mw": Pi05Config(
         paligemma_variant="sim",
         action_expert_variant="sim_expert",
-        siglip_variant="sim/16",
+        siglip_variant="sim/28",
         vocab_size=768,
         dtype="float32",
         action_horizon=16,

@@ -86,8 +86,8 @@ def mw_base() -> TrainConfig:
         loader=LoaderConfig(global_batch_size=32, **_MW_LOADER),
         optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=300, decay_steps=10000, weight_decay=1e-4),
         # One annealed cosine over 7.8 epochs of the 20 tasks' demos (41k frames; the 22-task base had 12,000
-        # steps over 50k, 7.7 epochs): with the demos ~70 minutes on 2 idle cores at ~0.35 s a step with the
-        # data pipeline; measured 105 minutes of training on a machine ~1.6x slower (docs/metaworld.md).
+        # steps over 50k, 7.7 epochs). Training measured 87 minutes (v4, 28-pixel patches) and 105 (v3, 16)
+        # on a machine ~1.6x slower than the one that timed v2's 12,000 steps in 70 (docs/metaworld.md).
         num_train_steps=10000,
         ema_decay=0.999,
         log_interval=100,
