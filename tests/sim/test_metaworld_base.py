@@ -18,8 +18,8 @@ REPO = pathlib.Path(__file__).parents[2]
 BASE = REPO / mw_config.MW_BASE_DIR
 VALIDATION_SEEDS_FROM = 5_000  # train-pool seeds settings are chosen on
 # A task the base solved in all 10 validation episodes (seeds 5000-5004, Easy and Hard train pool, k = 4;
-# docs/metaworld_val_base_*.json). The sampler's noise seeds come from the policy's generator, so a run is deterministic, but an
-# episode's outcome depends on the episodes run before it in the same policy.
+# docs/metaworld_val_base_*.json). The sampler's noise seeds come from the policy's generator, so a run is
+# deterministic, but an episode's outcome depends on the episodes run before it in the same policy.
 CLOSED_LOOP_TASK = "plate-slide-side"
 MADE = json.loads((BASE / "made.json").read_text()) if (BASE / "made.json").is_file() else None
 
