@@ -169,3 +169,29 @@ def test_the_shipped_base_is_found_from_any_directory(tmp_path, monkeypatch):
         bm.run_cell(bench, bm.BASE_METHOD, "none", log=lambda _: None)
     config_name, checkpoint = loaded.value.args
     assert config_name == "pi05_mw_base" and (checkpoint / "params").is_dir(), checkpoint
+
+
+def test_committed_metaworld_cells_belong_to_this_grid():
+    """The committed grid (benchmarks/metaworld) was made with the code's settings (a changed default, e.g. the
+    regimes' steps, needs its cells rerun), each cell file is a cell of it with its episode counts, and the
+    table in docs/benchmark.md is the one those files render."""
+    out = paths.REPO_ROOT / "benchmarks" / "metaworld"
+    bench = bm.BenchmarkConfig(out_dir=str(out))
+    assert (out / bm.SETTINGS_FILE).is_file(), f"{out / bm.SETTINGS_FILE} is missing"
+    bm.check_settings(bench)
+    files = sorted(out.glob(f"cells/*/*/{bm.CELL_FILE}"))
+    assert files, f"no {bm.CELL_FILE} under {out / 'cells'}"
+    cells = bm.load_cells(bench)
+    assert len(cells) == len(files), f"cell files outside the grid: {[str(f) for f in files]}"
+    for (method, regime), rec in cells.items():
+        assert (rec["method"], rec["regime"], rec["config"]) == (method, regime, bench.config_name(method))
+        if method != bm.BASE_METHOD:
+            assert rec["steps"] == bench.regime_steps(regime) and rec["demos_per_task"] == bench.regime_demos(regime)
+        for mode in ("easy", "hard"):
+            rows = [r for r in rec["heldout"] if r["mode"] == mode]
+            assert sorted(r["task"] for r in rows) == sorted(bench.tasks)
+            assert {r["n"] for r in rows} == {len(bench.eval_seeds(method))}, (method, regime, mode)
+        assert sum(r["n"] for r in rec["base_tasks"]) == len(bench.base_task_seeds()) * len(bench.base_tasks)
+    docs = (paths.REPO_ROOT / "docs" / "benchmark.md").read_text()
+    block = docs.split(bm.TABLE_BEGIN, 1)[1].split(bm.TABLE_END, 1)[0].strip()
+    assert block == bm.report_table(bench, cells), "docs/benchmark.md's table is stale: rerun --report-only --docs"

@@ -73,9 +73,10 @@ MW_CONFIGS = (
     "pi05_lora_mw",
 )
 check_one_per_variant(MW_CONFIGS, "_mw")
-# Adaptation steps of every `<variant>_mw` config (the cosine decays over them); the benchmark's regimes set
-# their own (sim/benchmark.py), the same for every method within a regime.
-MW_ADAPT_STEPS = 1500
+# Adaptation steps of every `<variant>_mw` config (the cosine decays over them) and of every regime of the
+# benchmark (sim/benchmark.py), the same for every method. Chosen on validation seeds by a rule fixed before
+# the runs (docs/benchmark.md): 3000 steps beat 1500 for the headline pair on the 10-demo regime.
+MW_ADAPT_STEPS = 3000
 
 
 def mw_base() -> TrainConfig:
