@@ -38,6 +38,18 @@ def _row(report: str, method: str, regime: str) -> list[str]:
     return [c.strip() for c in line.strip("|").split("|")]
 
 
+def test_train_seconds_counts_every_segment_of_a_resumed_run_once(tmp_path):
+    """A run logged every 50 steps, killed after step 150 (its last checkpoint at 100), resumed in another
+    process: steps 150 and 200 are logged again; each interval counts once, at its last measurement."""
+    rows = [(50, 2.0), (100, 2.0), (150, 0.5), (150, 1.0), (200, 4.0)]
+    metrics = tmp_path / "metrics.jsonl"
+    metrics.write_text("".join(json.dumps({"step": s, "loss": 0.1, "steps_per_s": r}) + "\n" for s, r in rows))
+    assert bm.train_seconds(metrics) == pytest.approx(25 + 25 + 50 + 12.5)
+    metrics.write_text(json.dumps({"step": 50, "loss": 0.1}) + "\n")
+    with pytest.raises(ValueError, match=r"metrics.jsonl:1: .*steps_per_s"):
+        bm.train_seconds(metrics)
+
+
 def test_grid_end_to_end_and_resume(tmp_path):
     bench = _tiny_grid(tmp_path / "bench")
     base_k = json.loads((bench.base_path / "made.json").read_text())["evaluation"]["execute_steps"]
@@ -61,6 +73,13 @@ def test_grid_end_to_end_and_resume(tmp_path):
         # The user's cap; the base's k (its made.json's, chosen on validation seeds).
         assert rec["evaluation"] == {"execute_steps": base_k, "max_steps": 20, "height": 112, "width": 112}
     assert rec["steps"] == 2 and rec["demos_per_task"] == 1 and rec["train_s"] > 0
+    # Machine-independent checkpoint fields; eval_s is the episodes' own time, read here from the logs.
+    assert rec["checkpoint"] == "checkpoints/priorvla_mw/fewshot1/2"
+    assert cells[("base", "none")]["checkpoint"] == bench.base_dir
+    for (method, regime), r in cells.items():
+        walls = [json.loads(line)["wall_s"] for what in ("heldout", "base_tasks")
+                 for line in (bench.cell_dir(method, regime) / what / "episodes.jsonl").read_text().splitlines()]
+        assert len(walls) == 4 and r["eval_s"] == pytest.approx(sum(walls), abs=0.06)
     assert (tmp_path / "bench" / bm.REPORT_PLOT).is_file()
     # The headline method's filmstrip: FILMSTRIP_FRAMES frames of a Hard episode side by side, not blank.
     strip_path = bench.cell_dir("priorvla", "fewshot1") / bm.FILMSTRIP_FILE

@@ -34,12 +34,14 @@ from collections.abc import Callable
 import dataclasses
 import json
 import math
+import os
 import pathlib
 import time
 
 import numpy as np
 
 from priorvla_jax import paths
+from priorvla_jax.sim import episode_log
 from priorvla_jax.sim.media import plot_success_rates
 
 BASE_METHOD = "base"  # the row of the shipped base, not adapted
@@ -348,13 +350,35 @@ def _trained_checkpoint(bench: BenchmarkConfig, method: str, regime: str, log,
 
     config = train_config(bench, method, regime)
     exp = checkpoints.experiment_dir(config.checkpoint_dir, config.name, config.exp_name)
-    t0 = time.perf_counter()
     done = checkpoints.saved_steps(exp)
     if not done or done[-1] < config.num_train_steps:
         log(f"training {config.name} ({regime}, {bench.regime_demos(regime)} demos per task) for "
             f"{config.num_train_steps} steps")
         train(config, resume=bool(done), progress=progress)
-    return exp / str(config.num_train_steps), time.perf_counter() - t0
+    return exp / str(config.num_train_steps), train_seconds(exp / "metrics.jsonl")
+
+
+def train_seconds(metrics: pathlib.Path) -> float:
+    """The training's time as its metrics log measured it: the sum over logged intervals of steps / steps_per_s,
+    so a run resumed in another process (or after a killed session) counts every segment. A step logged twice
+    (a segment killed after its last checkpoint, replayed on resume) counts once, at its last measurement."""
+    rows = {}
+    for n, line in enumerate(metrics.read_text().splitlines(), 1):
+        rec = json.loads(line)
+        if not {"step", "steps_per_s"} <= rec.keys():
+            raise ValueError(f"{metrics}:{n}: a metrics record without 'step' and 'steps_per_s': {line}")
+        rows[int(rec["step"])] = float(rec["steps_per_s"])
+    total, prev = 0.0, 0
+    for step in sorted(rows):
+        total, prev = total + (step - prev) / rows[step], step
+    return total
+
+
+def eval_seconds(*eval_dirs: pathlib.Path) -> float:
+    """The evaluation's time: the sum of its finished episodes' own wall_s (sim/episode_log.py's records), so
+    an evaluation resumed in another process counts every episode once (loading and compiling the policy
+    are not counted)."""
+    return sum(r["wall_s"] for d in eval_dirs for r in episode_log.load_records(d).values())
 
 
 def evaluations(bench: BenchmarkConfig, method: str, cell: pathlib.Path) -> dict:
@@ -386,14 +410,13 @@ def run_cell(bench: BenchmarkConfig, method: str, regime: str, log: Callable[[st
         checkpoint, train_s = bench.base_path, 0.0
     else:
         checkpoint, train_s = _trained_checkpoint(bench, method, regime, log, progress)
-    t0 = time.perf_counter()
     policy = Policy.from_checkpoint(config_name, checkpoint, param_dtype="float32")
     summaries, settings = {}, {}
     for what, eval_config in evaluations(bench, method, cell).items():
         log(f"evaluating {method}/{regime}: {what} ({len(eval_config.episodes())} episodes)")
         results = evaluate(eval_config, log=lambda _: None, infer=policy.infer, metadata=policy.metadata)
         summaries[what], settings[what] = results["summary"], results["settings"]
-    eval_s = time.perf_counter() - t0
+    eval_s = eval_seconds(*(cell / what for what in summaries))
     if bench.is_main(method) and method != BASE_METHOD:
         write_filmstrip(bench, policy, settings["heldout"], cell / FILMSTRIP_FILE)
     record = {
@@ -401,7 +424,8 @@ def run_cell(bench: BenchmarkConfig, method: str, regime: str, log: Callable[[st
         "method": method,
         "regime": regime,
         "config": config_name,
-        "checkpoint": str(checkpoint),
+        # The base as configured; a trained cell's checkpoint relative to out_dir (machine-independent).
+        "checkpoint": bench.base_dir if method == BASE_METHOD else os.path.relpath(checkpoint, bench.out_dir),
         "demos_per_task": 0 if method == BASE_METHOD else bench.regime_demos(regime),
         "steps": 0 if method == BASE_METHOD else bench.regime_steps(regime),
         "train_s": round(train_s, 1),
@@ -543,7 +567,9 @@ def write_report(bench: BenchmarkConfig, docs: str | pathlib.Path | None = None)
     text = (f"# Benchmark: {bench.benchmark}, held-out tasks {', '.join(bench.tasks)}\n\nSuccess rate [Wilson 95%] "
             f"(successes/episodes), pooled over the held-out tasks; Hard uses the held-out appearance pool; "
             f"evaluation seeds from {bench.eval_seed}.\n\n{table}\n\nPer held-out task:\n\n"
-            f"{per_task_table(bench, cells)}\n\nCPU time per cell:\n\n" + "\n".join(timing) + "\n")
+            f"{per_task_table(bench, cells)}\n\nCPU time per cell, in wall-clock seconds on the machine that ran it "
+            f"(training: the sum of its logged steps' time over every resumed segment; evaluation: the sum of "
+            f"its episodes' time):\n\n" + "\n".join(timing) + "\n")
     (out / REPORT_FILE).write_text(text)
     bars = []
     for (method, regime), rec in cells.items():
