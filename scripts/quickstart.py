@@ -73,7 +73,7 @@ def main(config_name: str = CONFIG, demos_per_task: int = 5, steps: int = STEPS,
     (method, regime), = bench.cells()
     record = bm.load_cells(bench)[(method, regime)]
     cell = bench.cell_dir(method, regime)
-    checkpoint = pathlib.Path(record["checkpoint"])
+    checkpoint = pathlib.Path(bench.out_dir) / record["checkpoint"]  # the cell keeps it relative to out_dir
     print(f"\ndone in {time.perf_counter() - t0:.0f} s (training {record['train_s']:.0f} s, evaluation "
           f"{record['eval_s']:.0f} s in the run that made them)\n")
     print("success rate [Wilson 95%] (successes/episodes), new seeds; Hard = held-out appearances:\n")

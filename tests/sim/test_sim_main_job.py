@@ -3,7 +3,6 @@ steps: demos are generated when missing, training starts from the right weights,
 serve_policy.py and the evaluation client read."""
 
 import json
-import pathlib
 
 import ml_dtypes
 import numpy as np
@@ -126,7 +125,7 @@ def test_main_job_adapts_the_shipped_base_to_the_heldout_tasks_and_prints_its_su
         assert f"({k}/5)" in line.split("|")[4 if mode == "easy" else 5], line
     assert len(list((cell / "heldout" / "videos").glob("*.mp4"))) == 10
     assert f"videos: {cell / 'heldout' / 'videos'}/" in out
-    ckpt = pathlib.Path(record["checkpoint"])
+    ckpt = tmp_path / "runs" / "priorvla_mw" / record["checkpoint"]
     assert ckpt.name == "2" and (ckpt / "params").is_dir() and (ckpt / "assets" / "metaworld" / "norm_stats.json").is_file()
     assert f"python serve_policy.py --config priorvla_mw --checkpoint {ckpt}" in out
     again = quickstart.main(**kw)
