@@ -44,10 +44,10 @@ def test_train_seconds_counts_every_segment_of_a_resumed_run_once(tmp_path):
     rows = [(50, 2.0), (100, 2.0), (150, 0.5), (150, 1.0), (200, 4.0)]
     metrics = tmp_path / "metrics.jsonl"
     metrics.write_text("".join(json.dumps({"step": s, "loss": 0.1, "steps_per_s": r}) + "\n" for s, r in rows))
-    assert bm.train_seconds(metrics) == pytest.approx(25 + 25 + 50 + 12.5)
+    assert bm.train_seconds(tmp_path, 200) == pytest.approx(25 + 25 + 50 + 12.5)
     metrics.write_text(json.dumps({"step": 50, "loss": 0.1}) + "\n")
     with pytest.raises(ValueError, match=r"metrics.jsonl:1: .*steps_per_s"):
-        bm.train_seconds(metrics)
+        bm.train_seconds(tmp_path, 200)
 
 
 def test_grid_end_to_end_and_resume(tmp_path):

@@ -355,18 +355,20 @@ def _trained_checkpoint(bench: BenchmarkConfig, method: str, regime: str, log,
         log(f"training {config.name} ({regime}, {bench.regime_demos(regime)} demos per task) for "
             f"{config.num_train_steps} steps")
         train(config, resume=bool(done), progress=progress)
-    return exp / str(config.num_train_steps), train_seconds(exp / "metrics.jsonl")
+    return exp / str(config.num_train_steps), train_seconds(exp, config.num_train_steps)
 
 
-def train_seconds(metrics: pathlib.Path) -> float:
-    """The training's time as its metrics log measured it: the sum over logged intervals of steps / steps_per_s,
-    so a run resumed in another process (or after a killed session) counts every segment. A step logged twice
-    (a segment killed after its last checkpoint, replayed on resume) counts once, at its last measurement."""
+def train_seconds(exp: pathlib.Path, last: int) -> float:
+    """The training's time as its metrics log measured it (the run `exp` up to step `last`): the sum over
+    logged intervals of steps / steps_per_s, so a run resumed in another process (or after a killed session)
+    counts every segment. A step logged twice (a segment killed after its last checkpoint, replayed on resume)
+    counts once, at its last measurement."""
+    from priorvla_jax.training.export import run_metrics
+
     rows = {}
-    for n, line in enumerate(metrics.read_text().splitlines(), 1):
-        rec = json.loads(line)
-        if not {"step", "steps_per_s"} <= rec.keys():
-            raise ValueError(f"{metrics}:{n}: a metrics record without 'step' and 'steps_per_s': {line}")
+    for n, rec in enumerate(run_metrics(exp, last), 1):
+        if "steps_per_s" not in rec:
+            raise ValueError(f"{exp / 'metrics.jsonl'}:{n}: a metrics record without 'steps_per_s': {rec}")
         rows[int(rec["step"])] = float(rec["steps_per_s"])
     total, prev = 0.0, 0
     for step in sorted(rows):
