@@ -4,8 +4,10 @@ Meta-World's success; the settings come from the server's metadata; results carr
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
+import pytest
 
 from priorvla_jax.sim import evaluate as ev
 from priorvla_jax.sim.metaworld import env as env_lib
@@ -13,6 +15,15 @@ from priorvla_jax.sim.metaworld import experts, scenes, tasks
 
 SIZE = 48
 H = 8
+
+
+def wilson_95(k: int, n: int) -> tuple[float, float]:
+    """The Wilson score 95% interval, written out here (not sim/stats.py's): with p = k / n and z the standard
+    normal's 0.975 quantile, (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)."""
+    z = 1.959963984540054
+    p = k / n
+    center, half = p + z**2 / (2 * n), z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2))
+    return (center - half) / (1 + z**2 / n), (center + half) / (1 + z**2 / n)
 
 
 def expert_actions(task: str, seed: int, mode: str) -> np.ndarray:
@@ -64,9 +75,15 @@ def test_expert_replay_succeeds_through_the_client(stub, tmp_path):
         assert e["queries"] == -(-e["steps"] // k)
     assert [(r["mode"], r["successes"], r["n"]) for r in results["summary"]] == [("easy", 2, 2), ("hard", 2, 2)]
     assert results["summary"][0]["reached"] == {"1": 2}
-    assert results["groups"] == [
-        {"group": "easy", "mode": m, "tasks": [task], "n": 2, "successes": 2, "rate": 1.0,
-         "wilson_low": results["summary"][0]["wilson_low"], "wilson_high": 1.0} for m in ("easy", "hard")]
+    low, high = wilson_95(2, 2)
+    assert low == pytest.approx(0.3423802275066531, abs=1e-12)  # 2 / (2 + z^2), by hand
+    for r in results["summary"]:
+        assert (r["rate"], r["wilson_low"], r["wilson_high"]) == pytest.approx((1.0, low, high), abs=1e-9), r
+    groups = [{key: value for key, value in g.items() if not key.startswith("wilson_")} for g in results["groups"]]
+    assert groups == [{"group": "easy", "mode": m, "tasks": [task], "n": 2, "successes": 2, "rate": 1.0}
+                      for m in ("easy", "hard")]
+    for g in results["groups"]:
+        assert (g["wilson_low"], g["wilson_high"]) == pytest.approx((low, high), abs=1e-9), g
     assert sorted(p.name for p in (tmp_path / "videos").iterdir()) == [
         f"{task}_{m}_seed{s}.mp4" for m in ("easy", "hard") for s in seeds]
     # A rerun resumes from the folder's own settings without any server.
