@@ -97,27 +97,63 @@ def test_experts_see_the_goal_at_every_step():
         env.close()
 
 
-def test_corner_images_are_upright():
-    """The background (no geom) is at the top of an upright corner view and the floor at the bottom:
-    segmentation renders of the same camera, flipped as the env flips the colour images."""
-    env = make()
-    try:
-        env.reset(0)
-        seg = mujoco.Renderer(env.model, SIZE, SIZE)
-        seg.enable_segmentation_rendering()
-        seg.update_scene(env.data, camera="corner")
-        ids = seg.render()[::-1, ::-1, 0]
-        seg.close()
-        floor = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-        rows = np.arange(SIZE)[:, None] * np.ones((1, SIZE))
-        assert rows[ids == -1].mean() < SIZE / 2 < rows[ids == floor].mean()
-        # And the colour image is that orientation: the raw render flipped in both axes.
-        raw = mujoco.Renderer(env.model, SIZE, SIZE)
-        raw.update_scene(env.data, camera="corner")
-        np.testing.assert_array_equal(env.render()["corner"].transpose(1, 2, 0), raw.render()[::-1, ::-1])
-        raw.close()
-    finally:
-        env.close()
+# Every camera of env_lib.CAMERAS, as this test expects it (written out here, not read from the env): whether
+# MuJoCo renders it upside down (Meta-World's corner cameras; the env turns both image axes back), and what
+# "upright" means for it: "oblique" views see the scene from the side (higher things are higher in the
+# image), "top-down" ones look down on the table (its far side, away from the robot, +y, is at the top).
+CAMERA_VIEWS = {
+    "corner": (True, "oblique"), "corner2": (True, "oblique"), "corner3": (True, "oblique"),
+    "topview": (False, "top-down"), "gripper": (False, "top-down"), "behind_gripper": (False, "oblique"),
+}
+# Cameras that see both the background (no geom) and the floor in drawer-open's seed-0 layout.
+SEE_THE_HORIZON = ("corner", "corner2")
+
+
+@pytest.fixture(scope="module")
+def every_camera_env():
+    env = make(cameras=tuple(env_lib.CAMERAS))
+    env.reset(0)
+    yield env
+    env.close()
+
+
+def test_camera_list_is_the_one_checked():
+    assert list(env_lib.CAMERAS) == list(CAMERA_VIEWS), "a camera was added or removed: classify it in CAMERA_VIEWS"
+
+
+@pytest.mark.parametrize("camera", list(CAMERA_VIEWS))
+def test_every_camera_is_upright(camera, every_camera_env):
+    """The colour image is MuJoCo's own render of the camera, turned by 180 degrees exactly where the camera
+    renders upside down; and it is upright: on segmentation renders of the same camera turned the same way,
+    the geoms' heights (oblique views) or distances from the robot (top-down views) decrease down the image,
+    and the background is above the floor where both are seen."""
+    env = every_camera_env
+    upside_down, view = CAMERA_VIEWS[camera]
+    turn = (lambda image: image[::-1, ::-1]) if upside_down else (lambda image: image)
+    raw = mujoco.Renderer(env.model, SIZE, SIZE)
+    raw.update_scene(env.data, camera=env_lib.CAMERAS[camera])
+    raw_image = raw.render()
+    raw.close()
+    image = env.render()[camera].transpose(1, 2, 0)
+    np.testing.assert_array_equal(image, turn(raw_image))
+    assert not np.array_equal(raw_image, raw_image[::-1, ::-1])  # the turn is visible at all
+    np.testing.assert_array_equal(env.render_view(camera, SIZE, SIZE), image)  # videos see the same view
+    seg = mujoco.Renderer(env.model, SIZE, SIZE)
+    seg.enable_segmentation_rendering()
+    seg.update_scene(env.data, camera=env_lib.CAMERAS[camera])
+    ids = turn(seg.render()[..., 0])
+    seg.close()
+    rows = np.broadcast_to(np.arange(SIZE)[:, None], ids.shape)
+    floor = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    things = (ids >= 0) & (ids != floor)
+    assert things.mean() > 0.2, f"{camera} sees too little of the scene to judge"
+    # Per pixel, the world position of the geom it shows: z (height) in oblique views, y (away from the
+    # robot) in top-down ones. Upright: it decreases down the image (measured: -0.65 to -0.91; -0.53, -0.81).
+    axis = 2 if view == "oblique" else 1
+    r = np.corrcoef(rows[things], env.data.geom_xpos[ids[things], axis])[0, 1]
+    assert r < -0.4, f"{camera}: correlation of image row with the geoms' world {'yz'[axis - 1]} is {r:.2f}"
+    if camera in SEE_THE_HORIZON:
+        assert rows[ids == -1].mean() < SIZE / 2 < rows[ids == floor].mean(), camera
 
 
 def test_hard_changes_appearance_not_physics():
