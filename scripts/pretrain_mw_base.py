@@ -21,7 +21,7 @@ import json
 import pathlib
 import time
 
-from priorvla_jax.training.export import dir_bytes, export, hardware, run_metrics
+from priorvla_jax.training.export import check_replaceable, dir_bytes, export, hardware, run_metrics
 
 CONFIG = "pi05_mw_base"
 EXP_NAME = "pretrain"
@@ -96,6 +96,7 @@ def main(
     loader = config.loader if batch_size is None else dataclasses.replace(config.loader, global_batch_size=batch_size)
     config = dataclasses.replace(config, optimizer=optimizer, loader=loader)
     out_dir = pathlib.Path(out or paths.shipped(mw_config.MW_BASE_DIR))
+    check_replaceable(out_dir)  # now, not after hours of training
     per_mode = demos_per_mode or mw_config.MW_DEMOS_PER_MODE
     noise = mw_config.MW_DEMO_NOISE if demo_noise is None else demo_noise
     h, w = mw_config.MW_DEMO_SIZE

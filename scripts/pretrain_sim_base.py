@@ -29,7 +29,7 @@ import shutil
 import time
 from typing import Literal
 
-from priorvla_jax.training.export import dir_bytes, export, hardware
+from priorvla_jax.training.export import check_replaceable, dir_bytes, export, hardware
 from priorvla_jax.training.vision_stage import VisionStageConfig
 
 CONFIG = "pi05_sim_base"
@@ -187,6 +187,7 @@ def main(
         raise ValueError(f"the warm-up ({config.optimizer.warmup_steps} steps) must end before the cosine does "
                          f"({config.optimizer.decay_steps}, = --steps): pass a smaller --warmup-steps")
     out_dir = pathlib.Path(out or config_lib.SIM_BASE_DIR)
+    check_replaceable(out_dir)  # now, not after hours of training
     t0 = time.perf_counter()
     h, w = config_lib.SIM_DEMO_SIZE
     exp = experiment_dir(config.checkpoint_dir, config.name, exp_name)

@@ -110,15 +110,25 @@ def test_dataset_metadata_and_resume(demo_root, tmp_path, capsys):
     assert sorted(tasks) == sorted(["Transfer the cube.", "Insert the peg into the socket."])
     assert info["features"]["observation.images.cam_high"]["shape"] == [HEIGHT, WIDTH, 3]
     assert info["features"]["action"]["shape"] == [14]
-    # This test's own dataset from a copy of the staged episodes, killed while writing (a partial root):
-    # the rerun rebuilds it from the staged episodes, simulating nothing.
+    # This test's own dataset from a copy of the staged episodes, killed while writing (LeRobot had written
+    # part of it, meta/info.json included, in the staging folder's partial/): the rerun rebuilds it from the
+    # staged episodes, simulating nothing, and the root appears only once whole.
     root = tmp_path / "aloha_both"
     shutil.copytree(demos.staging_dir(demo_root), demos.staging_dir(root))
-    (root / "data").mkdir(parents=True)
+    partial = demos.staging_dir(root) / demos.PARTIAL
+    shutil.copytree(demo_root / "meta", partial / "meta")
+    (partial / "data" / "chunk-000").mkdir(parents=True)
+    (partial / "data" / "chunk-000" / "file-000.parquet").write_bytes(b"truncated")
     kw = dict(tasks=TASKS, mode="hard", num_episodes=1, height=HEIGHT, width=WIDTH, progress=False)
+    assert not root.exists()
     demos.generate(root, **kw)
     assert "0 episodes simulated" in capsys.readouterr().out
     assert json.loads((root / "meta" / "info.json").read_text())["total_frames"] == 800
+    assert not partial.exists()
+    import pandas as pd
+
+    frames = pd.read_parquet(root / "data" / "chunk-000" / "file-000.parquet")
+    assert len(frames) == 800
     with pytest.raises(ValueError, match="other settings"):
         shutil.rmtree(root)
         demos.generate(root, **{**kw, "mode": "easy"})
@@ -163,7 +173,7 @@ def test_a_finished_dataset_made_with_other_settings_is_not_reused(tmp_path, cap
               progress=False, noise=0.01)
     demos.generate(root, **kw)
     assert "already complete" in capsys.readouterr().out
-    with pytest.raises(ValueError, match="other settings.*'window_noise': 0.03"):
+    with pytest.raises(ValueError, match=r"other settings \(window_noise: 0.0; asked for window_noise: 0.03\)"):
         demos.generate(root, window_noise=0.03, **kw)
     assert json.loads((staging / "settings.json").read_text()) == legacy  # the failed call changed nothing
 
@@ -188,3 +198,42 @@ def test_hard_demos_from_an_older_scene_revision_are_not_reused(tmp_path, capsys
         old = staged.get("hard_scene_revision", 1)
         with pytest.raises(ValueError, match=f"Hard scenes are revision {old}, the simulator's are {scenes.HARD_SCENE_REVISION}"):
             demos.generate(root, **kw)
+
+
+def _tree_bytes(top):
+    """{relative path: bytes} of every file under top, and the set of its folders."""
+    files = {str(p.relative_to(top)): p.read_bytes() for p in top.rglob("*") if p.is_file()}
+    return files, {str(p.relative_to(top)) for p in top.rglob("*") if p.is_dir()}
+
+
+@pytest.mark.parametrize("where", ["root", "staging"])
+def test_a_users_folder_is_refused_and_survives_byte_for_byte(demo_root, tmp_path, where):
+    """A --root (or its <root>.staging) that holds the user's files and no finished dataset is refused with
+    one message naming it, before anything is simulated or written; every file and folder stays as it was.
+    (The old writer deleted a root without meta/info.json.)"""
+    from priorvla_jax.errors import UserError
+
+    root = tmp_path / "mine"
+    user = root if where == "root" else demos.staging_dir(root)
+    (user / "notes").mkdir(parents=True)
+    (user / "notes" / "experiment.txt").write_text("a user's notes")
+    (user / "weights.bin").write_bytes(bytes(range(256)))
+    before = _tree_bytes(tmp_path)
+    with pytest.raises(UserError, match=f"{user} exists") as err:
+        demos.generate(root, tasks=("transfer_cube",), mode="easy", num_episodes=1, height=HEIGHT, width=WIDTH,
+                       cameras=("cam_high",), progress=False, max_steps=5)
+    assert isinstance(err.value, FileExistsError) and "\n" not in str(err.value)
+    assert _tree_bytes(tmp_path) == before
+    # The writer itself refuses it too (a caller that skips open_staging), even with staged episodes.
+    staged = [demos.stage_path(demos.staging_dir(demo_root), "transfer_cube", 0)]
+    with pytest.raises(UserError, match="exists"):
+        demos.write_dataset(root, staged, CAMERAS, "x/y")
+    assert _tree_bytes(tmp_path) == before
+
+
+def test_an_empty_root_folder_is_used(demo_root, tmp_path):
+    """An empty folder the user made for the dataset is no one's data: the dataset is written there."""
+    root = tmp_path / "empty"
+    root.mkdir()
+    demos.write_dataset(root, [demos.stage_path(demos.staging_dir(demo_root), "transfer_cube", 0)], CAMERAS, "x/y")
+    assert demos.is_complete(root) and json.loads((root / "meta" / "info.json").read_text())["total_episodes"] == 1

@@ -4,10 +4,17 @@ Per task, episodes are seeds start_seed, start_seed + 1, ...; only successful on
 `num_episodes` successes per task (or `max_attempts` seeds). Resumable: every finished seed (success or
 failure) is staged under `<root>.staging/` and is not redone on a rerun; the dataset is written from the
 staged episodes at the end. Each episode carries its task's prompt, so one dataset can mix both tasks.
+
+What a writer may delete: only what it made itself. The dataset is written into `<root>.staging/partial/`
+and renamed to `<root>` once finished, so `<root>` is either absent, a finished dataset or the user's; a
+`<root>` that is neither absent, empty nor a finished dataset is refused (`DemoFolderError`), as is a
+`<root>.staging/` that holds files but no writer's settings.json.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+import contextlib
 import json
 import pathlib
 import shutil
@@ -15,13 +22,70 @@ import time
 
 import numpy as np
 
+from priorvla_jax.errors import UserError
+
 FPS = 50
 IMAGE_WRITER_THREADS = 2
+
+
+class DemoFolderError(UserError, FileExistsError):
+    """A demo writer's folder holds something it did not make (the user's files are never deleted)."""
+
+
+class StagingSettingsError(UserError, ValueError):
+    """A staging folder was made with other settings than a rerun asks for."""
 
 
 def staging_dir(root: pathlib.Path) -> pathlib.Path:
     """Where the finished seeds of the dataset at `root` are staged."""
     return root.parent / f"{root.name}.staging"
+
+
+SETTINGS = "settings.json"  # in the staging folder: what its episodes were made with; marks it as a writer's
+OWNER = "writer.json"  # marks a staging folder made by a writer called without settings (write_dataset alone)
+PARTIAL = "partial"  # in the staging folder: the dataset being written, renamed to root when finished
+
+
+def _is_writers(staging: pathlib.Path) -> bool:
+    return (staging / SETTINGS).is_file() or (staging / OWNER).is_file()
+
+
+def is_complete(root: pathlib.Path) -> bool:
+    """Whether `root` holds a finished dataset (written whole, then renamed into place)."""
+    return (pathlib.Path(root) / "meta" / "info.json").is_file()
+
+
+def check_writable(out: pathlib.Path) -> None:
+    """Refuses (DemoFolderError) a dataset root or staging folder a writer did not make: `out` must be absent,
+    an empty folder or a finished dataset; its staging folder absent, empty or holding a writer's settings."""
+    out = pathlib.Path(out)
+    if out.exists() and not is_complete(out) and (not out.is_dir() or any(out.iterdir())):
+        raise DemoFolderError(f"{out} exists and is not a finished LeRobot dataset (no meta/info.json); a demo "
+                              f"writer never deletes what it did not make: pass another root, or move {out} away")
+    staging = staging_dir(out)
+    if staging.exists() and not _is_writers(staging) and (not staging.is_dir() or any(staging.iterdir())):
+        raise DemoFolderError(f"{staging} exists but holds no demo writer's {SETTINGS}; a demo writer never deletes "
+                              f"what it did not make: pass another root, or move {staging} away")
+
+
+@contextlib.contextmanager
+def publishing(root: pathlib.Path) -> Iterator[pathlib.Path]:
+    """Yields the folder to write the dataset of `root` into (`<root>.staging/partial/`, a killed run's
+    leftover removed: the writer made it); when the block finishes, that folder becomes `root`."""
+    root = pathlib.Path(root)
+    check_writable(root)
+    staging = staging_dir(root)
+    staging.mkdir(parents=True, exist_ok=True)
+    if not _is_writers(staging):
+        (staging / OWNER).write_text(json.dumps({"dataset": str(root)}))
+    partial = staging / PARTIAL
+    if partial.exists():
+        shutil.rmtree(partial)
+    yield partial
+    check_writable(root)  # nothing appeared at root meanwhile
+    if root.is_dir():
+        root.rmdir()  # empty (checked): the rename needs the name free
+    partial.rename(root)
 
 
 # In the staging folder: the wall time the dataset took, over the calls that simulated and wrote it.
@@ -51,24 +115,27 @@ def staged_seeds(root: pathlib.Path, task: str) -> list[int]:
 
 def open_staging(out: pathlib.Path, settings: dict, *, fixup=None, hint=None) -> pathlib.Path | None:
     """The staging folder of the dataset at `out`, made with `settings` (refused when something else is staged
-    there, a finished dataset included: other data is never reused), or None when the dataset is complete. A
-    dataset left half-written by a killed run is removed (it is rewritten from the staged episodes).
+    there, a finished dataset included: other data is never reused), or None when the dataset is complete.
+    A root or staging folder the writer did not make is refused (check_writable); nothing is deleted here.
 
     fixup: staged settings -> settings (defaults of keys older stagings lack); hint: (staged, settings) ->
     text appended to the refusal."""
+    out = pathlib.Path(out)
     staging = staging_dir(out)
-    settings_file = staging / "settings.json"
+    settings_file = staging / SETTINGS
     staged = json.loads(settings_file.read_text()) if settings_file.is_file() else None
     if staged is not None and fixup is not None:
         staged = fixup(staged)
     if staged is not None and staged != settings:
-        raise ValueError(f"{staging} was staged with other settings {staged}, not {settings}"
-                         f"{hint(staged, settings) if hint else ''}; use another root or delete {out} and {staging}")
-    if (out / "meta" / "info.json").is_file():
+        changed = sorted(k for k in staged.keys() | settings.keys() if staged.get(k) != settings.get(k))
+        raise StagingSettingsError(
+            f"{staging} was staged with other settings ({', '.join(f'{k}: {staged.get(k)!r}' for k in changed)}; "
+            f"asked for {', '.join(f'{k}: {settings.get(k)!r}' for k in changed)})"
+            f"{hint(staged, settings) if hint else ''}: use another root, or delete {out} and {staging}")
+    check_writable(out)
+    if is_complete(out):
         print(f"dataset already complete at {out}; nothing to do")
         return None
-    if out.exists():
-        shutil.rmtree(out)
     staging.mkdir(parents=True, exist_ok=True)
     settings_file.write_text(json.dumps(settings))
     return staging
@@ -138,11 +205,18 @@ def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple
 
     Frame t of an episode holds the request seen before step t (its state and images) and the action taken
     at t; the features (state and action sizes, image sizes) are the first episode's, and every other
-    episode must have the same. fps: the simulator's control rate (ALOHA's 50 Hz by default)."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
+    episode must have the same. fps: the simulator's control rate (ALOHA's 50 Hz by default). Written into
+    the staging folder, then renamed to `root` (publishing)."""
     if not staged:
         raise ValueError(f"no staged episodes to write to {root}")
+    with publishing(root) as partial:
+        _write_lerobot(partial, staged, cameras, repo_id, fps)
+
+
+def _write_lerobot(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple[str, ...], repo_id: str,
+                   fps: int) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
     ds, features = None, None
     for path in staged:
         prompt, states, actions, images = _read_staged(path, tuple(cameras))

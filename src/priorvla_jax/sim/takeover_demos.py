@@ -150,16 +150,9 @@ def generate(
                 "cameras": list(cameras), "with_demos": with_demos}
     if task_switches:  # only then: a staging folder made without them keeps its settings
         settings["task_switches"] = {t: list(v) for t, v in per_task.items()}
-    staging = demos.staging_dir(out)
-    settings_file = staging / "settings.json"
-    if settings_file.is_file() and json.loads(settings_file.read_text()) != settings:
-        raise ValueError(f"{staging} was staged with other settings {settings_file.read_text()}, not {settings}; "
-                         f"use another root or delete {out} and the staging folder")
-    if (out / "meta" / "info.json").is_file():
-        print(f"dataset already complete at {out}; nothing to do")
+    staging = demos.open_staging(out, settings)
+    if staging is None:  # the dataset is complete
         return out
-    staging.mkdir(parents=True, exist_ok=True)
-    settings_file.write_text(json.dumps(settings))
     policy = Policy.from_checkpoint(config_name, ckpt, param_dtype="float32", num_steps=num_denoise_steps)
     t0, kept = time.perf_counter(), []
     for task in tasks:
@@ -186,10 +179,6 @@ def generate(
         raise RuntimeError(f"no successful takeover in {seeds_per_task} seeds per task of {tasks}")
     print(f"{len(kept)} takeovers kept in {time.perf_counter() - t0:.0f} s; writing them"
           f"{f' after {len(demo_files)} demos' if demo_files else ''} to {out}")
-    if out.exists():  # a run killed while writing the dataset: rewrite it from the staged episodes
-        import shutil
-
-        shutil.rmtree(out)
     demos.write_dataset(out, demo_files + kept, tuple(cameras), repo_id)
     print(f"done: {out}")
     return out

@@ -7,7 +7,23 @@ import json
 import pathlib
 import shutil
 
+from priorvla_jax.errors import UserError
+
 MAX_EXPORT_BYTES = 25 * 2**20
+
+
+class ExportFolderError(UserError, FileExistsError):
+    """The export's folder holds something that is not an earlier export (it is never deleted)."""
+
+
+def check_replaceable(out: pathlib.Path) -> None:
+    """An export replaces only an absent folder, an empty one or an earlier export (made.json beside params/)."""
+    out = pathlib.Path(out)
+    if not out.exists() or (out.is_dir() and not any(out.iterdir())):
+        return
+    if not (out / "made.json").is_file() or not (out / "params").is_dir():
+        raise ExportFolderError(f"{out} exists and is not an earlier export (no made.json and params/); an export "
+                                f"replaces only its own: pass another output folder, or move {out} away")
 
 
 def dir_bytes(path: pathlib.Path) -> int:
@@ -15,10 +31,11 @@ def dir_bytes(path: pathlib.Path) -> int:
 
 
 def export(step_dir: pathlib.Path, out: pathlib.Path, made: dict, live: dict | None = None) -> pathlib.Path:
-    """Copy a checkpoint's params/ (or write `live` params instead) and assets/ to `out` (replacing it) with
-    made.json; at most 25 MB."""
+    """Copy a checkpoint's params/ (or write `live` params instead) and assets/ to `out` (replacing an earlier
+    export there; any other existing `out` is refused, ExportFolderError) with made.json; at most 25 MB."""
     from priorvla_jax.models import params_io
 
+    check_replaceable(out)
     tmp = out.parent / f".{out.name}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -32,6 +49,7 @@ def export(step_dir: pathlib.Path, out: pathlib.Path, made: dict, live: dict | N
     if size > MAX_EXPORT_BYTES:
         raise ValueError(f"export of {step_dir} is {size / 2**20:.1f} MB, over the {MAX_EXPORT_BYTES / 2**20:.0f} MB "
                          f"that may ship in the repository")
+    check_replaceable(out)
     shutil.rmtree(out, ignore_errors=True)
     tmp.rename(out)
     return out

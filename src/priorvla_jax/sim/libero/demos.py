@@ -44,11 +44,17 @@ def _features(states: np.ndarray, actions: np.ndarray, images: dict) -> dict:
 
 def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], repo_id: str, fps: int = FPS) -> None:
     """The LeRobot v3.0 dataset (lerobot's own writer) of the staged successful episodes, in order. Frame t
-    holds the request seen before step t (state, images) and the action taken at t."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
+    holds the request seen before step t (state, images) and the action taken at t. Written into the staging
+    folder, then renamed to `root` (sim/demos.py: publishing)."""
     if not staged:
         raise ValueError(f"no staged episodes to write to {root}")
+    with sim_demos.publishing(root) as partial:
+        _write_lerobot(partial, staged, repo_id, fps)
+
+
+def _write_lerobot(root: pathlib.Path, staged: list[pathlib.Path], repo_id: str, fps: int) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
     ds, features = None, None
     for path in staged:
         prompt, states, actions, images = sim_demos._read_staged(path, CAMERAS)
