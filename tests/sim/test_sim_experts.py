@@ -143,6 +143,50 @@ def test_window_noise_is_larger_in_the_free_motion_windows_only(make_env):
     assert noisy.success
 
 
+def test_noisy_demo_executes_offset_commands_and_records_the_plan(make_env):
+    """Watched at the env's step: per step, the state the env was in and the joint commands the simulator was
+    then given (its ctrl). The recorded states are the former; the recorded actions are the clean plan; the
+    executed arm commands are the plan offset by smooth noise of the requested scales (TransferCube: 0.01 rad
+    outside its free-motion windows, 0.03 inside; 400 steps, so the windows (0, 50) and (120, 165) of 300
+    steps are steps 0-67 and 160-220, ramped over 13 steps inside each edge), the grippers' exactly."""
+    arm_ctrl = np.r_[0:6, 8:14]  # the simulator's actuators: 6 arm joints and 2 fingers per arm
+    window_core = np.r_[0:53, 174:207]
+    between = np.r_[80:147, 234:400]
+    offsets = []
+    for seed in (2, 3):
+        env = make_env(cameras=())
+        seen, ctrl = [], []
+        step = env.step
+
+        def watched_step(action, env=env, step=step, seen=seen, ctrl=ctrl):
+            seen.append(env.state())
+            result = step(action)
+            ctrl.append(env.data.ctrl.copy())
+            return result
+
+        env.step = watched_step
+        ep = experts.run_expert(env, seed, noise=0.01, window_noise=0.03)
+        ctrl = np.stack(ctrl)
+        assert len(seen) == len(ctrl) == len(ep.actions) == 400, seed
+        np.testing.assert_array_equal(ep.states, np.stack(seen))
+        np.testing.assert_array_equal(ep.actions, experts.plan("transfer_cube", seed, env.scene, 400))
+        # The fingers get the recorded gripper command (normalised 0 closed .. 1 open, as metres).
+        lo, hi = 0.01844, 0.05800
+        for g, (a, b) in ((6, (6, 7)), (13, (14, 15))):
+            np.testing.assert_allclose(ctrl[:, a], lo + ep.actions[:, g].astype(np.float64) * (hi - lo),
+                                       rtol=0, atol=1e-12)
+            np.testing.assert_allclose(ctrl[:, b], -ctrl[:, a], rtol=0, atol=0)
+        offsets.append(ctrl[:, arm_ctrl] - ep.actions[:, experts.ARM_JOINTS])
+    offsets = np.stack(offsets)  # [seed, step, joint]
+    rms = lambda x: float(np.sqrt(np.mean(x**2)))  # noqa: E731
+    assert 0.022 < rms(offsets[:, window_core]) < 0.038, rms(offsets[:, window_core])
+    assert 0.008 < rms(offsets[:, between]) < 0.012, rms(offsets[:, between])
+    assert abs(offsets[:, between].mean()) < 0.004, offsets[:, between].mean()
+    # Smooth: successive offsets are strongly correlated (an AR(1) of 0.95 per step), not white noise.
+    corr = np.corrcoef(offsets[:, 1:].ravel(), offsets[:, :-1].ravel())[0, 1]
+    assert corr > 0.85, corr
+
+
 @pytest.mark.parametrize("mode", ["easy", "hard"])
 def test_mirrored_transfer_is_a_new_task_its_expert_completes(make_env, mode):
     """The downstream task: the cube starts on the left half, the left arm picks it and the right arm ends
