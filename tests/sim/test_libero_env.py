@@ -102,9 +102,14 @@ def test_every_suite_builds_resets_to_its_initial_state_and_steps(suite):
         env.close()
 
 
+# openpi's LIBERO example's episode caps (examples/libero/main.py, max_steps by task suite).
+OPENPI_CAPS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520, "libero_90": 400}
+
+
 def test_every_pro_suite_has_its_tasks_and_initial_states():
     """LIBERO-PRO's lan / object / swap / task variants of the four suites ship their BDDL files and 50
-    initial states per task, of the size of their base suite's scenes (building them all costs minutes)."""
+    initial states per task, of the size of their base suite's scenes (building them all costs minutes);
+    every suite and variant has openpi's cap of its base suite."""
     from libero.libero import get_libero_path
 
     for suite in suites.SUITES:
@@ -114,8 +119,9 @@ def test_every_pro_suite_has_its_tasks_and_initial_states():
             task = bench.get_task(i)
             assert (pathlib.Path(get_libero_path("bddl_files")) / task.problem_folder / task.bddl_file).is_file()
             assert bench.get_task_init_states(i).shape[0] == env_lib.NUM_INIT_STATES, (suite, i)
-        assert suites.max_steps(suite) == suites.MAX_STEPS[suites.base_suite(suite)]
-    assert suites.max_steps("libero_10_swap") == 520 and suites.base_suite("libero_goal_object") == "libero_goal"
+        base = next(b for b in OPENPI_CAPS if suite == b or suite.startswith(b + "_"))
+        assert suites.base_suite(suite) == base and suites.max_steps(suite) == OPENPI_CAPS[base], suite
+    assert len(suites.SUITES) == 5 + 4 * 4  # the five suites and lan / object / swap / task of four
     with pytest.raises(ValueError, match="libero_object_env"):
         suites.check_suite("libero_object_env")  # no resources in the package
 
@@ -187,7 +193,51 @@ def test_axis_angle_keeps_robosuites_angle_range():
 
 
 def test_config_errors_name_the_field():
+    from priorvla_jax.errors import UserError
+
     with pytest.raises(ValueError, match="unknown LIBERO suite 'libero_20'"):
         env_lib.LiberoConfig(suite="libero_20")
-    with pytest.raises(ValueError, match="max_steps"):
+    with pytest.raises(UserError, match="max_steps"):
         env_lib.LiberoConfig(max_steps=0)
+    with pytest.raises(UserError, match=r"init_states must be one of \('benchmark', 'fresh'\), got 'random'"):
+        env_lib.LiberoConfig(init_states="random")
+
+
+def _object_positions(env, state: np.ndarray) -> np.ndarray:
+    """[objects, 3] positions of the task's movable objects in a flattened sim state (time, qpos, qvel)."""
+    model = env.raw.env.sim.model
+    qpos = state[1:1 + model.nq]
+    starts = [model.get_joint_qpos_addr(obj.joints[-1])[0] for obj in env.raw.env.objects_dict.values()]
+    return np.stack([qpos[a:a + 3] for a in starts])
+
+
+def test_fresh_placements_are_seeded_and_none_of_the_benchmark_states():
+    """A fresh reset is LIBERO's own placement sampling under the (task, trial) seed: the same trial gives the
+    same scene whatever ran before it, another trial another scene, and neither is one of the task's 50
+    benchmark initial states (the evaluation's); the arm starts off its nominal pose by about as much as
+    in the benchmark states (robosuite's default noise). Compared before the settle steps, where the
+    benchmark states were stored."""
+    env = env_lib.LiberoEnv(env_lib.LiberoConfig(suite="libero_object", task_id=3, cameras=False,
+                                                 num_steps_wait=0, init_states="fresh"))
+    try:
+        states = []
+        for trial in (0, 1, 0):
+            env.reset(trial)
+            states.append(env.raw.get_sim_state().copy())
+        with pytest.raises(ValueError, match="placement seed >= 0"):
+            env.reset(-1)
+        nominal = np.asarray(env.raw.env.robots[0].init_qpos)
+        bench = np.stack([_object_positions(env, s) for s in env.init_states])
+        fresh = np.stack([_object_positions(env, s) for s in states[:2]])
+    finally:
+        env.close()
+    np.testing.assert_array_equal(states[2], states[0])  # trial 0 again, after trial 1
+    xy_apart = lambda a, b: np.linalg.norm(a[..., :2] - b[..., :2], axis=-1).max(-1)  # noqa: E731  farthest object
+    assert xy_apart(fresh[0], fresh[1]) > 0.002  # m: trials 0 and 1 place some object differently
+    # The benchmark states' closest pair is 2.8 mm apart; a copy of one would be ~1e-15 m from it.
+    for f in fresh:
+        assert xy_apart(bench, f).min() > 0.001
+    arm = lambda s: s[1:1 + len(nominal)] - nominal  # noqa: E731  the arm joints' offsets from the nominal pose
+    bench_std = np.std([arm(s) for s in env.init_states])
+    fresh_std = np.std([arm(s) for s in states[:2]])
+    assert 0.01 < bench_std < 0.03 and 0.5 * bench_std < fresh_std < 1.5 * bench_std, (bench_std, fresh_std)
