@@ -2,8 +2,10 @@
 
 Each entry point (the scripts, train.py, serve_policy.py, the `python -m` modules) runs as a subprocess in a
 fresh interpreter, in a temporary folder outside the repository, without PYTHONPATH: it finds the project
-and its robot policies only as installed, with nothing imported for it first. Every one answers --help;
-the commands that make and use a model also run for real, on inputs made here, one feeding the next:
+and its robot policies only as installed, with nothing imported for it first. Every one answers --help,
+and every --flag a documented command uses is one its --help lists (train.py's config fields: from
+`train.py <config> --help`, in this process); the commands that make and use a model also run for real, on
+inputs made here, one feeding the next:
 
     a tiny simulated-ALOHA LeRobot dataset at data/tiny_aloha_sim (priorvla_tiny's default root)
     python -m priorvla_jax.data.compute_norm_stats --root ... --policy aloha   (issue 28's command)
@@ -195,6 +197,167 @@ def test_help(entry, help_results):
         f"`{entry} --help` exited with {result.returncode}\n--- stdout ---\n{result.stdout[-2000:]}\n"
         f"--- stderr ---\n{result.stderr[-4000:]}"
     )
+
+
+# --- the flags of every documented command ---
+
+# Flags the docs show as a pattern, not as a flag to type.
+PLACEHOLDER_FLAGS = {"--field.subfield": "docs/training.md's `train.py <config> ... [--field.subfield value ...]`"}
+# Flags an entry point takes that its --help does not list, each checked to be in its source: the
+# `--config NAME [--task TASK]` form and --debug compute_norm_stats.main reads before tyro parses the rest.
+UNLISTED_FLAGS = {"priorvla_jax.data.compute_norm_stats": {"--config", "--task", "--debug"}}
+# A command's config in the docs' patterns (`train.py <config> ...`, `train.py ... --multihost`): its flags
+# are checked against this config's.
+TRAIN_CONFIG_PLACEHOLDER = re.compile(r"<[^>]*>|\.\.\.")
+REPRESENTATIVE_CONFIG = TINY_CONFIG
+FLAG = re.compile(r"(?<![\w-])--[A-Za-z][\w.-]*")
+# Where a command ends: a shell comment, `&&`, `||`, `;`, `&` (in the background); a pipe outside [...].
+COMMAND_END = re.compile(r"\s#|&&|\|\||;|&")
+
+
+def documented_command_lines() -> list[tuple[str, str, str]]:
+    """[("README.md:57", entry point, the text after it)] of every command of this project the docs show: a
+    code block's command with its `\\`-continued lines, an inline one (in backticks) up to its closing
+    backtick on this line or a later one; up to the end of the command (COMMAND_END)."""
+    out = []
+    for doc in DOCS:
+        lines = doc.read_text().splitlines()
+        for n, line in enumerate(lines, 1):
+            for match in COMMAND.finditer(line):
+                module, script = match.group("module"), match.group("script")
+                if module is not None and module.split(".")[0] not in OWN_PACKAGES:
+                    continue
+                inline = line[: match.start()].count("`") % 2 == 1
+                text, following = line[match.end():], iter(lines[n:])
+                if inline:
+                    while "`" not in text and (more := next(following, None)) is not None:
+                        text += " " + more
+                    text = text.split("`")[0]
+                else:
+                    while text.rstrip().endswith("\\") and (more := next(following, None)) is not None:
+                        text = text.rstrip()[:-1] + " " + more
+                end = COMMAND_END.search(text)
+                text = text[: end.start()] if end else text
+                depth, cut = 0, len(text)
+                for i, ch in enumerate(text):  # a pipe outside [...] (inside: alternatives, [--a | --b])
+                    depth += {"[": 1, "]": -1}.get(ch, 0)
+                    if ch == "|" and depth == 0:
+                        cut = i
+                        break
+                out.append((f"{doc.relative_to(REPO_ROOT)}:{n}", module or script, text[:cut]))
+    return out
+
+
+def command_flags(text: str) -> list[str]:
+    """The --flags of a command's arguments (`--name=value` as --name), in order."""
+    return [flag.rstrip(".") for flag in FLAG.findall(text)]
+
+
+def listed_flags(help_text: str) -> set[str]:
+    """The flags an argparse or tyro --help lists: on each option's line (box borders stripped), the names
+    before its description (`--out-dir STR  where ...`, `--resume, --no-resume`, `--data.dataset.root`)."""
+    flags = set()
+    for line in help_text.splitlines():
+        line = line.strip().strip("│").strip()
+        if line.startswith("-"):
+            flags.update(FLAG.findall(re.split(r"\s{2,}", line)[0]))
+    return flags
+
+
+def entry_source(entry: str) -> pathlib.Path:
+    if entry.endswith(".py"):
+        return REPO_ROOT / entry
+    parts = entry.split(".")
+    for root in (REPO_ROOT / "src", REPO_ROOT):
+        for path in (root.joinpath(*parts).with_suffix(".py"), root.joinpath(*parts, "__main__.py")):
+            if path.is_file():
+                return path
+    raise AssertionError(f"no source for the module {entry}")
+
+
+def train_config_help(config: str) -> str:
+    """`train.py <config> --help`, in this process: the config's fields are flags of train.py's CLI only
+    after a config name (help_results holds train.py's own --help)."""
+    if config not in _TRAIN_HELP:
+        import contextlib
+        import importlib.util
+        import io
+
+        module = sys.modules.get("_train_py_cli")
+        if module is None:
+            spec = importlib.util.spec_from_file_location("_train_py_cli", REPO_ROOT / "train.py")
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[spec.name] = module  # its dataclasses look their module up
+            spec.loader.exec_module(module)
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as exited:
+            module.main(["train.py", config, "--help"])
+        assert exited.value.code in (0, None), f"train.py {config} --help exited with {exited.value.code}"
+        _TRAIN_HELP[config] = out.getvalue()
+    return _TRAIN_HELP[config]
+
+
+_TRAIN_HELP: dict[str, str] = {}
+
+
+def accepted_flags(entry: str, args: str, help_results) -> tuple[set[str], str]:
+    """(the flags `entry args` may use, which --help listed them). train.py's: its own and, after a config
+    name (the first argument, every flag of train.py itself being a switch), that config's fields."""
+    flags = listed_flags(help_results[entry].stdout)
+    unlisted = UNLISTED_FLAGS.get(entry, set())
+    source = entry_source(entry).read_text()
+    assert all(f'"{flag}"' in source for flag in unlisted), f"{entry} no longer reads {sorted(unlisted)} itself"
+    flags |= unlisted
+    if entry != "train.py":
+        return flags, f"{entry} --help"
+    first = args.split()[0] if args.split() else None
+    if first is None or first.startswith("-"):
+        return flags, "train.py --help"
+    usage = help_results[entry].stdout.split("\n\n")[0]
+    configs = set(re.findall(r"[\w-]+", usage.split("{", 1)[1].split("}", 1)[0])) if "{" in usage else set()
+    if TRAIN_CONFIG_PLACEHOLDER.fullmatch(first):
+        first = REPRESENTATIVE_CONFIG
+    assert first in configs, f"train.py: the docs name the config {first!r}, which train.py --help does not list"
+    return flags | listed_flags(train_config_help(first)), f"train.py {first} --help"
+
+
+def test_command_lines_and_help_are_read_as_meant(help_results):
+    """The parsing below on known lines: continued lines, inline commands over two lines, comments and
+    alternatives; --help's flags with tyro's boxes, booleans and nested fields, and argparse's."""
+    commands = {where: (entry, command_flags(text)) for where, entry, text in documented_command_lines()}
+    lines = {where: flags for where, (entry, flags) in commands.items() if entry == "train.py"}
+    assert any(flags[-2:] == ["--num-train-steps", "--save-interval"] for flags in lines.values()), lines
+    assert any("--data.dataset.root" in flags for flags in lines.values()), lines
+    assert any(flags == ["--exp-name", "--resume", "--overwrite", "--dry-run", "--field.subfield"]
+               for flags in lines.values()), lines
+    evaluate = [flags for entry, flags in commands.values() if entry == "scripts/evaluate.py"]
+    assert ["--benchmark", "--checkpoint", "--out-dir", "--modes", "--seeds"] in evaluate, evaluate
+    assert all("#" not in text and "`" not in text for _, _, text in documented_command_lines())
+    top = listed_flags(help_results["train.py"].stdout)
+    assert {"--help", "--resume", "--no-resume", "--progress", "--no-progress"} <= top, sorted(top)
+    assert "--exp-name" not in top and "--help," not in top
+    tiny = listed_flags(train_config_help(TINY_CONFIG))
+    assert {"--exp-name", "--data.dataset.root", "--loader.global-batch-size", "--no-progress"} <= tiny
+    assert {"--port", "--api-key", "--steps"} <= listed_flags(help_results["examples/serving_client.py"].stdout)
+    assert "╭─ options" not in help_results["examples/serving_client.py"].stdout  # argparse: no `_` for `-`
+    assert "╭─ options" in help_results["scripts/evaluate.py"].stdout
+    assert "--no-such-flag" not in tiny | top
+
+
+def test_every_documented_flag_is_listed_by_its_entry_point(help_results):
+    """Every --flag of every documented command is one its entry point's --help lists (a renamed or removed
+    flag fails); tyro CLIs take `_` for `-` in flag names too."""
+    unknown = []
+    for where, entry, text in documented_command_lines():
+        flags, listed_by = accepted_flags(entry, text, help_results)
+        tyro_cli = "╭─ options" in help_results[entry].stdout  # tyro's help (argparse's has no boxes)
+        for flag in command_flags(text):
+            if flag in PLACEHOLDER_FLAGS:
+                continue
+            if flag in flags or (tyro_cli and "--" + flag[2:].replace("_", "-") in flags):
+                continue
+            unknown.append(f"{where}: {flag} (not in `{listed_by}`)")
+    assert not unknown, "documented flags the entry points do not take:\n" + "\n".join(unknown)
 
 
 # --- real runs on small inputs ---
