@@ -93,6 +93,7 @@ def test_every_suite_builds_resets_to_its_initial_state_and_steps(suite):
         request = env.reset(2)
         np.testing.assert_array_equal(env.raw.get_sim_state(), env.init_states[2])  # benchmark state number 2
         assert set(request) == {"observation/state", "prompt"} and request["prompt"] == env.task.language
+        assert request["prompt"] == suites.task_prompt(suite, task_id)
         z0 = request["observation/state"][2]
         for _ in range(3):
             result = env.step([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0])  # up, gripper open
@@ -124,6 +125,29 @@ def test_every_pro_suite_has_its_tasks_and_initial_states():
     assert len(suites.SUITES) == 5 + 4 * 4  # the five suites and lan / object / swap / task of four
     with pytest.raises(ValueError, match="libero_object_env"):
         suites.check_suite("libero_object_env")  # no resources in the package
+
+
+def test_lan_and_task_variants_prompt_their_bddl_instruction():
+    """LIBERO-PRO's `_lan` / `_task` variants keep the base task's BDDL file names (from which LIBERO makes
+    task.language) and change the BDDL's (:language ...): the prompt is that instruction, read here from the
+    file's text; the other suites' prompt is task.language (openpi's)."""
+    import re
+
+    for suite in suites.SUITES:
+        bench = suites.benchmark(suite)
+        for i in range(bench.n_tasks) if suites.variant(suite) in ("lan", "task") else (0, bench.n_tasks - 1):
+            task = bench.get_task(i)
+            text = suites.bddl_path(task).read_text()
+            language = " ".join(re.search(r"\(:language\s+(.*?)\)", text, re.S).group(1).split())
+            prompt = suites.task_prompt(suite, i)
+            if suite.endswith(("_lan", "_task")):
+                assert prompt.lower() == language.lower() and prompt != task.language, (suite, i)
+            else:
+                assert prompt == task.language, (suite, i)
+    # libero_object_task's task 0: a file named after the alphabet soup whose goal is the cream cheese.
+    assert suites.benchmark("libero_object_task").get_task(0).language.startswith("pick up the alphabet soup")
+    assert suites.task_prompt("libero_object_task", 0) == "pick the cream cheese and place it in the basket"
+    assert suites.variant("libero_10_lan") == "lan" and suites.variant("libero_10") is None
 
 
 def _openpi_request(obs: dict, prompt: str) -> dict:

@@ -15,7 +15,7 @@ openpi does; those steps do not count towards `max_steps`.
 Requests (openpi's LIBERO client's, `policies/libero.py`):
   {"observation/image": uint8 [224, 224, 3] (agentview), "observation/wrist_image": uint8 [224, 224, 3]
    (eye-in-hand), "observation/state": float64 [8] (eef position, eef axis-angle, gripper finger qpos [2]),
-   "prompt": the task's language}
+   "prompt": the task's language (suites.task_prompt)}
 Both images are rendered at `resolution` (openpi: 256, the training data's), rotated 180 degrees (LIBERO's
 cameras render upside down; openpi's training data is turned) and resized with padding to `image_size`.
 They are LIBERO's own camera observations, rendered at every step as LIBERO does: robosuite samples its
@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import pathlib
 import xml.etree.ElementTree as ET
 import zlib
 
@@ -85,7 +84,8 @@ class LiberoConfig:
         seed: LIBERO's sampler seed (openpi: 7), set before every benchmark reset so that an episode depends
             on its (task, trial) only, whatever ran before it in the same env (fresh resets seed with
             placement_seed instead).
-        prompt: the requests' prompt; None: the task's language.
+        prompt: the requests' prompt; None: the task's (suites.task_prompt: LIBERO's task language, or a
+            LIBERO-PRO `_lan` / `_task` variant's perturbed instruction).
         init_states: "benchmark": trial t is the task's benchmark initial state t (0-49, what evaluation
             runs); "fresh": trial t (any t >= 0) is a new placement drawn by LIBERO's samplers under
             placement_seed(suite, task_id, t) (demos held out from evaluation's scenes).
@@ -159,7 +159,6 @@ class LiberoEnv:
     """One task of a suite; reset(trial) -> request, step(action[7]) -> StepResult (the sim envs' protocol)."""
 
     def __init__(self, config: LiberoConfig):
-        from libero.libero import get_libero_path
         from libero.libero.envs import OffScreenRenderEnv
 
         self.config = config
@@ -169,9 +168,10 @@ class LiberoEnv:
                                     f"{config.suite}, got {config.task_id}")
         self.task = bench.get_task(config.task_id)
         self.init_states = bench.get_task_init_states(config.task_id)
-        bddl = pathlib.Path(get_libero_path("bddl_files")) / self.task.problem_folder / self.task.bddl_file
+        bddl = suites.bddl_path(self.task)
         if not bddl.is_file():
             raise FileNotFoundError(f"{config.suite} task {config.task_id}: no BDDL file at {bddl}")
+        self._prompt = suites.task_prompt(config.suite, config.task_id)
         # The arm noise only in fresh mode: in benchmark mode it would draw from LIBERO's sampler before the
         # placements, moving the fixtures (their poses are not part of the stored states) off openpi's.
         noise = ARM_NOISE if config.init_states == "fresh" else None
@@ -188,7 +188,7 @@ class LiberoEnv:
     # --- the sim envs' protocol ---
     @property
     def task_prompt(self) -> str:
-        return self.config.prompt if self.config.prompt is not None else str(self.task.language)
+        return self.config.prompt if self.config.prompt is not None else self._prompt
 
     @property
     def raw(self):
