@@ -1,6 +1,7 @@
 """The waypoint experts: a LIBERO-Goal task whose target is a region of an object (the stove's cook region)
-reaches LIBERO's success, goals that are not pick-and-place are refused by name, and the orientation servo's
-axis-angle error turns the current rotation into the goal."""
+reaches LIBERO's success from a benchmark state and from a fresh placement (the demos' scenes), goals that
+are not pick-and-place are refused by name, and the orientation servo's axis-angle error turns the current
+rotation into the goal."""
 
 from __future__ import annotations
 
@@ -26,6 +27,17 @@ def test_region_target_reaches_success(goal_env):
     assert ep.success and len(ep.actions) < 200
     assert ep.actions.shape == (len(ep.states), 7) and ep.states.shape[1] == 8
     assert np.all(np.abs(ep.actions) <= 1.0)  # within OSC_POSE's input range
+
+
+def test_a_fresh_placement_reaches_success():
+    """The experts read the scene from the simulator: a fresh placement (LIBERO's samplers, none of the
+    benchmark states; tests/sim/test_libero_env.py) of the same task is solved too."""
+    env = env_lib.LiberoEnv(env_lib.LiberoConfig(suite="libero_goal", task_id=1, cameras=False, init_states="fresh"))
+    try:
+        ep = experts.run_expert(env, 0)
+    finally:
+        env.close()
+    assert ep.success and len(ep.actions) < 200 and np.all(np.abs(ep.actions) <= 1.0)
 
 
 def test_non_pick_and_place_goals_are_refused():
