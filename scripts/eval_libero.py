@@ -27,6 +27,6 @@ def main(config: LiberoEvalConfig) -> None:
 
 
 if __name__ == "__main__":
-    import tyro
+    from priorvla_jax.errors import run_cli
 
-    main(tyro.cli(LiberoEvalConfig))
+    run_cli(LiberoEvalConfig, prog="eval_libero.py", then=main)

@@ -39,9 +39,8 @@ def main(config: EvalConfig) -> None:
 
 
 if __name__ == "__main__":
-    import tyro
-
+    from priorvla_jax.errors import run_cli
     from priorvla_jax.training.host_memory import reexec_with_huge_pages
 
     reexec_with_huge_pages()
-    main(tyro.cli(EvalConfig))
+    run_cli(EvalConfig, prog="evaluate.py", then=main)

@@ -53,6 +53,6 @@ def main(
 
 
 if __name__ == "__main__":
-    import tyro
+    from priorvla_jax.errors import run_cli
 
-    tyro.cli(main)
+    run_cli(main, prog="expert_success.py")

@@ -9,8 +9,7 @@ through `<root>.staging/`.
 from __future__ import annotations
 
 if __name__ == "__main__":
-    import tyro
-
+    from priorvla_jax.errors import run_cli
     from priorvla_jax.sim import demos
 
-    tyro.cli(demos.generate)
+    run_cli(demos.generate, prog="generate_demos.py")

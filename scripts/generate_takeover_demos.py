@@ -10,8 +10,7 @@ after the base's demos with --with-demos. Resumable through `<root>.staging/`.
 from __future__ import annotations
 
 if __name__ == "__main__":
-    import tyro
-
+    from priorvla_jax.errors import run_cli
     from priorvla_jax.sim import takeover_demos
 
-    tyro.cli(takeover_demos.generate)
+    run_cli(takeover_demos.generate, prog="generate_takeover_demos.py")

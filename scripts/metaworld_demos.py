@@ -8,8 +8,7 @@ arguments are the flags): successful episodes only, resumable through `<root>.st
 from __future__ import annotations
 
 if __name__ == "__main__":
-    import tyro
-
+    from priorvla_jax.errors import run_cli
     from priorvla_jax.sim.metaworld import demos
 
-    tyro.cli(demos.generate)
+    run_cli(demos.generate, prog="metaworld_demos.py")

@@ -153,10 +153,8 @@ def main(
 
 
 if __name__ == "__main__":
-    import tyro
-
+    from priorvla_jax.errors import run_cli
     from priorvla_jax.training.host_memory import reexec_with_huge_pages
 
     reexec_with_huge_pages()
-
-    tyro.cli(main)
+    run_cli(main, prog="pretrain_mw_base.py")

@@ -154,6 +154,6 @@ def main(config: ProbeConfig) -> None:
 
 
 if __name__ == "__main__":
-    import tyro
+    from priorvla_jax.errors import run_cli
 
-    main(tyro.cli(ProbeConfig))
+    run_cli(ProbeConfig, prog="probe_sim_policy.py", then=main)

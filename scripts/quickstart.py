@@ -35,6 +35,11 @@ def bench_config(config_name: str, demos_per_task: int, steps: int, episodes: in
     from priorvla_jax.training.configs.base import variant_of
 
     config_lib.get_config(config_name)  # an unknown name fails here, with the closest names
+    if not config_name.endswith("_mw"):
+        from priorvla_jax.errors import SettingError
+
+        raise SettingError(f"--config-name {config_name!r} is not a Meta-World config: the main job adapts the "
+                           f"Meta-World base with a <variant>_mw config (priorvla_mw, pi05_full_mw, ...)")
     variant = variant_of(config_name, "_mw")
     return BenchmarkConfig(
         benchmark="metaworld", out_dir=f"{out_dir}/{config_name}", pool_dir=dataset_root or mw.MW_ADAPT_DATA,
@@ -53,7 +58,8 @@ def main(config_name: str = CONFIG, demos_per_task: int = 5, steps: int = STEPS,
         config_name: which `<variant>_mw` config to run (pi05_full_mw: the full fine-tuning baseline).
         demos_per_task: Easy demos of each held-out task to adapt on.
         steps: training steps (the learning-rate schedule decays over them).
-        episodes: evaluation episodes per mode (Easy, Hard), pooled over the held-out tasks.
+        episodes: evaluation episodes per mode (Easy, Hard), pooled over the held-out tasks; rounded up to a
+            whole number of seeds per task (7 over 5 tasks: 2 seeds each, 10 episodes), as the start says.
         out_dir: the run goes to <out_dir>/<config_name>/ (checkpoints, evaluation folders, report.md).
         save_videos: write every evaluation episode's video.
         dataset_root: where the demos go (default data/metaworld_heldout_easy).
@@ -67,8 +73,12 @@ def main(config_name: str = CONFIG, demos_per_task: int = 5, steps: int = STEPS,
         raise FileNotFoundError(f"the pretrained Meta-World base was looked for at {base}/params; it ships with the "
                                 f"repository (make it anew with scripts/pretrain_mw_base.py)")
     t0 = time.perf_counter()
+    per_task = bench.seeds_per_task(episodes)
+    ran = per_task * len(bench.tasks)
+    rounded = "" if ran == episodes else (f" ({episodes} asked for: {per_task} seeds of each of the {len(bench.tasks)} "
+                                          f"tasks, the same seeds in every task)")
     print(f"adapting {base} with {config_name} on {demos_per_task} Easy demos of each of {list(bench.tasks)}, "
-          f"{steps} steps; then {episodes} Easy + {episodes} Hard episodes -> {bench.out_dir}", flush=True)
+          f"{steps} steps; then {ran} Easy + {ran} Hard episodes{rounded} -> {bench.out_dir}", flush=True)
     bm.run(bench, log=lambda m: print(m, flush=True), progress=True)
     (method, regime), = bench.cells()
     record = bm.load_cells(bench)[(method, regime)]
@@ -84,14 +94,15 @@ def main(config_name: str = CONFIG, demos_per_task: int = 5, steps: int = STEPS,
         print(f"\nvideos: {cell / 'heldout' / 'videos'}/")
     print(f"filmstrip of a Hard episode: {cell / bm.FILMSTRIP_FILE}")
     print(f"checkpoint: {checkpoint}; serve it:")
-    print(f"  python serve_policy.py --config {config_name} --checkpoint {checkpoint} --param-dtype float32 --port 8000")
+    print(f"  python serve_policy.py --config {config_name} --checkpoint {checkpoint} --port 8000")
+    print(f"  python scripts/evaluate.py --benchmark metaworld --port 8000 --out-dir eval/{config_name}"
+          f"   # its tasks, k, image size, cap from the checkpoint's made.json")
     return record
 
 
 if __name__ == "__main__":
-    import tyro
-
+    from priorvla_jax.errors import run_cli
     from priorvla_jax.training.host_memory import reexec_with_huge_pages
 
     reexec_with_huge_pages()
-    tyro.cli(main)
+    run_cli(main, prog="quickstart.py")

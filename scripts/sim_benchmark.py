@@ -22,14 +22,15 @@ def main(bench: BenchmarkConfig, report_only: bool = False, docs: str | None = N
         docs: a markdown file whose marked table block is replaced with the report's table.
     """
     if not report_only:
-        run(bench)
+        run(bench, progress=True)
     print(write_report(bench, docs=docs))
 
 
 if __name__ == "__main__":
     import tyro
 
+    from priorvla_jax.errors import run_cli
     from priorvla_jax.training.host_memory import reexec_with_huge_pages
 
     reexec_with_huge_pages()
-    tyro.cli(main, config=(tyro.conf.OmitArgPrefixes,))
+    run_cli(main, prog="sim_benchmark.py", config=(tyro.conf.OmitArgPrefixes,))

@@ -101,6 +101,6 @@ def main(config: str, out: str, seed: int = 0, also_stats_for: tuple[str, ...] =
 
 
 if __name__ == "__main__":
-    import tyro
+    from priorvla_jax.errors import run_cli
 
-    tyro.cli(main)
+    run_cli(main, prog="tiny_checkpoint.py")

@@ -98,6 +98,6 @@ def main(config: str, src: str, dst_exp_name: str, step: int | None = None) -> N
 
 
 if __name__ == "__main__":
-    import tyro
+    from priorvla_jax.errors import run_cli
 
-    tyro.cli(main)
+    run_cli(main, prog="upsample_run.py")

@@ -18,6 +18,17 @@ class UserError(Exception):
     """The user's to fix; the message says what is wrong, where, and what to do."""
 
 
+class SettingError(UserError, ValueError):
+    """A setting (a flag, a config field) has a value it cannot take, or settings that do not go together."""
+
+
+class UnknownNameError(UserError, KeyError):
+    """No registered thing (model config, variant, ...) has this name; the message lists the closest."""
+
+    def __str__(self) -> str:  # KeyError would repr() the message.
+        return str(self.args[0]) if self.args else ""
+
+
 def closest_names(name: str, choices, *, n: int = 3, cutoff: float = 0.3) -> list[str]:
     """The choices closest to a misspelt name (difflib), best first."""
     return difflib.get_close_matches(name, list(choices), n=n, cutoff=cutoff)
@@ -42,6 +53,19 @@ def reported_as_message(*, debug: bool, prog: str) -> Iterator[None]:
     except REPORTED as err:
         if debug:
             raise
-        text = str(err) or type(err).__name__
-        print(f"{prog}: error: {text}\n(run with --debug for the traceback)", file=sys.stderr)
+        text = " ".join((str(err) or type(err).__name__).split())  # one line, whatever the message holds
+        print(f"{prog}: error: {text} (--debug shows the traceback)", file=sys.stderr)
         raise SystemExit(1) from None
+
+
+def run_cli(main, *, prog: str, then=None, **tyro_kwargs):
+    """`tyro.cli(main)` (then `then(result)`, when `main` is a config class) with a user's mistake
+    (UserError, FileNotFoundError) reported as one line and exit status 1, as every entry point reports it;
+    `--debug` anywhere on the command line (taken out before tyro parses it) shows the traceback instead."""
+    import tyro
+
+    debug = "--debug" in sys.argv[1:]
+    args = [a for a in sys.argv[1:] if a != "--debug"]
+    with reported_as_message(debug=debug, prog=prog):
+        result = tyro.cli(main, args=args, prog=prog, **tyro_kwargs)
+        return then(result) if then is not None else result

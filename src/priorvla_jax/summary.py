@@ -3,6 +3,7 @@
     python -m priorvla_jax.summary --config pi05                 # pi0.5 per top-level group
     python -m priorvla_jax.summary --config pi05 --variant priorvla  # one variant, per reporting group
     python -m priorvla_jax.summary --config pi05 --all-variants  # total / trainable of every variant
+    python -m priorvla_jax.summary --config priorvla_mw          # a training config: its model, per group
 """
 
 from __future__ import annotations
@@ -10,8 +11,7 @@ from __future__ import annotations
 import collections
 import math
 
-import tyro
-
+from priorvla_jax.errors import UnknownNameError, UserError
 from priorvla_jax.models import model_configs, param_labels, pi05, specs, tree_paths, variants
 
 
@@ -37,7 +37,10 @@ def summarize(param_shapes) -> dict[str, int]:
 
 
 def variant_counts(name: str, base: pi05.Pi05Config) -> tuple[dict[param_labels.Label, int], int, int]:
-    spec = variants.get_variant(name, base)
+    return spec_counts(variants.get_variant(name, base))
+
+
+def spec_counts(spec) -> tuple[dict[param_labels.Label, int], int, int]:
     shapes = specs.build_model(spec).param_shapes()
     by_label = param_labels.count_by(spec, shapes)
     total = sum(by_label.values())
@@ -49,10 +52,24 @@ def main(config: str = "pi05", variant: str | None = None, all_variants: bool = 
     """Prints parameter counts for a named base model config.
 
     Args:
-        config: a registered base (pi0.5) model config.
+        config: a registered base (pi0.5) model config (pi05, pi05_mw, ...), or a training config
+            (`python train.py --help` lists them): its model, per reporting group.
         variant: a model variant (PriorVLA, an ablation or a pi0.5 baseline): counts per reporting group.
         all_variants: one line per variant with total and trainable parameters.
     """
+    from priorvla_jax.errors import unknown_name_message
+    from priorvla_jax.training.configs import base as train_configs
+
+    if config not in model_configs.MODEL_CONFIGS and config in train_configs.names():
+        if variant is not None or all_variants:
+            raise SummaryUsageError(f"{config!r} is a training config, whose model is one variant; --variant and "
+                                    f"--all-variants take a model config: {sorted(model_configs.MODEL_CONFIGS)}")
+        _print_counts(f"training config: {config}", *spec_counts(train_configs.get_config(config).model))
+        return
+    if config not in model_configs.MODEL_CONFIGS:
+        raise UnknownNameError(
+            unknown_name_message("model config", config, model_configs.MODEL_CONFIGS) +
+            "; or a training config (python train.py --help lists them)")
     base = model_configs.get_model_config(config)
     print(f"model config: {config}")
     if all_variants:
@@ -63,12 +80,8 @@ def main(config: str = "pi05", variant: str | None = None, all_variants: bool = 
             print(f"  {name:<24} {total:>15,} {trainable:>15,} {trainable / full_ft:>9.1%}")
         return
     if variant is not None:
-        by_label, total, trainable = variant_counts(variant, base)
-        print(f"variant: {variant} ({variants.VARIANTS[variant][0]})")
-        for label, n in sorted(by_label.items(), key=lambda kv: kv[0].report):
-            print(f"  {label.report:<24} {label.optimizer:<15} {n:>15,}")
-        print(f"params total: {total}")
-        print(f"params trainable: {trainable}")
+        counts = variant_counts(variant, base)  # an unknown variant fails here, with the closest names
+        _print_counts(f"variant: {variant} ({variants.VARIANTS[variant][0]})", *counts)
         return
     counts = summarize(pi05.Pi05(base).param_shapes())
     width = max(len(k) for k in counts)
@@ -77,5 +90,19 @@ def main(config: str = "pi05", variant: str | None = None, all_variants: bool = 
     print(f"  {'total':<{width}}  {sum(counts.values()):>15,}")
 
 
+class SummaryUsageError(UserError, ValueError):
+    """Flags that do not go together."""
+
+
+def _print_counts(title: str, by_label: dict, total: int, trainable: int) -> None:
+    print(title)
+    for label, n in sorted(by_label.items(), key=lambda kv: kv[0].report):
+        print(f"  {label.report:<24} {label.optimizer:<15} {n:>15,}")
+    print(f"params total: {total}")
+    print(f"params trainable: {trainable}")
+
+
 if __name__ == "__main__":
-    tyro.cli(main)
+    from priorvla_jax.errors import run_cli
+
+    run_cli(main, prog="python -m priorvla_jax.summary")

@@ -36,7 +36,9 @@ _READY = re.compile(r"on ws://127\.0\.0\.1:(\d+) ")
 SERVER_SPECS = {
     "aloha": dict(
         config="priorvla_tiny",
-        args=["--api-key", API_KEY, "--max-batch", "4", "--batch-timeout-ms", "2", "--max-message-mb", str(MAX_MESSAGE_MB)],
+        # bfloat16, as the reference policy (Policy.from_checkpoint's default); the tiny config's own is float32.
+        args=["--api-key", API_KEY, "--max-batch", "4", "--batch-timeout-ms", "2", "--max-message-mb", str(MAX_MESSAGE_MB),
+              "--param-dtype", "bfloat16"],
         stop=signal.SIGTERM,
     ),
     "libero": dict(config="priorvla_tiny_libero", args=[], stop=signal.SIGTERM),

@@ -3,6 +3,7 @@ micro-batches equal single requests, noise is a pure function of the seed."""
 
 from __future__ import annotations
 
+import pathlib
 import shutil
 
 import numpy as np
@@ -53,8 +54,23 @@ def test_noise_is_a_function_of_the_seed():
 def test_cli_defaults_are_safe():
     args = parse_args(["--config", "priorvla_tiny", "--checkpoint", "x"])
     assert args.host == "127.0.0.1" and args.port == 8000 and args.api_key is None
-    assert args.max_message_mb == 32 and args.param_dtype == "bfloat16" and not args.debug
+    assert args.max_message_mb == 32 and args.param_dtype is None and not args.debug  # None: the checkpoint's
     assert micro_batch_sizes(1) == (1,) and micro_batch_sizes(4) == (1, 2, 4) and micro_batch_sizes(6) == (1, 2, 4, 6)
     assert parse_args(["--config", "c", "--checkpoint", "x", "--debug", "--param-dtype", "float32"]).debug
     with pytest.raises(SystemExit):  # the config and the checkpoint are required
         parse_args(["--config", "priorvla_tiny"])
+
+
+def test_the_served_dtype_defaults_to_the_checkpoints_own(tmp_path):
+    """Without --param-dtype a checkpoint is served in the dtype it was trained in: its made.json's model dtype
+    (a shipped base, a training step folder), else its config's (pi0.5's paper configs: bfloat16)."""
+    import json
+
+    from priorvla_jax.serving.cli import served_dtype
+
+    shipped = pathlib.Path(__file__).parents[2] / "pretrained" / "pi05_mw_base"
+    assert served_dtype("pi05_mw_base", str(shipped)) == "float32"  # the shipped base's made.json
+    assert served_dtype("priorvla_mw", str(tmp_path)) == "float32"  # no made.json: the tiny config's float32
+    assert served_dtype("priorvla_libero_spatial", str(tmp_path)) == "bfloat16"  # the paper config's
+    (tmp_path / "made.json").write_text(json.dumps({"model": {"dtype": "bfloat16"}}))
+    assert served_dtype("priorvla_mw", str(tmp_path)) == "bfloat16"

@@ -40,6 +40,11 @@ def replaying_stub(stub, plan: np.ndarray, replan: int):
     return stub(reply, horizon=H, metadata={"policy": "libero"})
 
 
+# The tasks' language as openpi's LIBERO client sends it (task.language of LIBERO's benchmark), written out.
+LANGUAGE = {("libero_object", 3): "pick up the bbq sauce and place it in the basket",
+            ("libero_spatial", 2): "pick up the black bowl from table center and place it on the plate"}
+
+
 @pytest.mark.parametrize("suite, task_id, trial", [("libero_object", 3, 1), ("libero_spatial", 2, 0)])
 def test_expert_replay_through_the_client_succeeds_and_resumes(stub, tmp_path, suite, task_id, trial):
     plan = expert_plan(suite, task_id, trial)
@@ -64,7 +69,7 @@ def test_expert_replay_through_the_client_succeeds_and_resumes(stub, tmp_path, s
         assert set(req) == {"observation/image", "observation/wrist_image", "observation/state", "prompt"}
         assert req["observation/image"].shape == req["observation/wrist_image"].shape == (224, 224, 3)
         assert req["observation/image"].dtype == np.uint8 and req["observation/state"].dtype == np.float64
-        assert req["prompt"] == results["summary"][0]["prompt"]
+        assert req["prompt"] == LANGUAGE[(suite, task_id)]
     assert req["observation/state"].shape == (8,)
     # Per task and for the suite: n, successes and the Wilson interval of the log's episodes.
     k, n = 1, trial + 1  # the replayed episode succeeded, the earlier ones failed
@@ -102,3 +107,25 @@ def test_config_errors():
         ev.LiberoEvalConfig(suite="libero_goal", tasks=(10,))
     with pytest.raises(ValueError, match="unknown LIBERO suite"):
         ev.LiberoEvalConfig(suite="libero_object_env")
+
+
+def test_a_folder_refuses_another_policys_episodes(stub, tmp_path):
+    """The folder's episodes were run by policy A (settings.json pins its identity); a server of policy B may
+    not add trials: refused before any env is made or request sent, naming both."""
+    from priorvla_jax.errors import UserError
+
+    config = ev.LiberoEvalConfig(suite="libero_object", tasks=(0,), num_trials=2, port=None, out_dir=str(tmp_path),
+                                 resolution=RES, antialias=False, connect_timeout=10.0)
+    pinned = {"config_name": "priorvla_libero_object", "checkpoint": "/a", "param_dtype": "bfloat16",
+              "num_steps": 10, "params_digest": "aaaa"}
+    (tmp_path / "settings.json").write_text(json.dumps({**config.settings(), "policy": pinned}))
+    (tmp_path / "episodes.jsonl").write_text(json.dumps(
+        {"task": ev.task_names("libero_object")[0], "mode": "libero_object", "seed": 0, "success": True,
+         "steps": 1, "max_reward": 1, "queries": 1, "wall_s": 0.0, "task_id": 0}) + "\n")
+    server = stub(lambda q, r: np.zeros((H, 7), np.float32), horizon=H,
+                  metadata={"policy_id": {**pinned, "checkpoint": "/b", "params_digest": "bbbb"}})
+    config = dataclasses.replace(config, port=server.port)
+    with pytest.raises(UserError, match="holds episodes of priorvla_libero_object from /a .*asked now is "
+                                        "priorvla_libero_object from /b"):
+        ev.evaluate(config, log=lambda _: None)
+    assert server.requests == []

@@ -3,6 +3,7 @@ steps: demos are generated when missing, training starts from the right weights,
 serve_policy.py and the evaluation client read."""
 
 import json
+import pathlib
 
 import ml_dtypes
 import numpy as np
@@ -110,7 +111,10 @@ def test_main_job_adapts_the_shipped_base_to_the_heldout_tasks_and_prints_its_su
     kw = dict(demos_per_task=1, steps=2, episodes=1, out_dir=str(tmp_path / "runs"),
               dataset_root=str(tmp_path / "easy"), max_steps=12)
     record = quickstart.main(**kw)
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
+    # The evaluation shows its progress, as training does: episodes done and successes so far.
+    assert "metaworld episodes" in captured.err and "successes=" in captured.err
     heldout = tasks.ml45_split()["test"]
     info = json.loads((tmp_path / "easy" / "meta" / "info.json").read_text())
     assert info["total_episodes"] == len(heldout) == 5
@@ -133,3 +137,63 @@ def test_main_job_adapts_the_shipped_base_to_the_heldout_tasks_and_prints_its_su
     assert again == record and not [x for x in out2.splitlines() if x.startswith(("training ", "evaluating "))]
     table = [x for x in out.splitlines() if x.startswith("| priorvla |")]
     assert table and table == [x for x in out2.splitlines() if x.startswith("| priorvla |")]
+    # The checkpoint says what it is for (made.json): the held-out tasks, the base's evaluation settings.
+    made = json.loads((ckpt / "made.json").read_text())
+    base_eval = json.loads((pathlib.Path(__file__).parents[2] / "pretrained" / "pi05_mw_base" / "made.json")
+                           .read_text())["evaluation"]
+    assert made["evaluation"] == {**base_eval, "tasks": list(heldout), "policy_config": "priorvla_mw"}
+    assert made["config"] == "priorvla_mw" and made["model"]["dtype"] == "float32"
+    _readme_serve_then_evaluate(ckpt, heldout, tmp_path)
+
+
+def _readme_command(prefix: str) -> list[str]:
+    """The flags of README.md's documented command that starts with `prefix`."""
+    import shlex
+
+    readme = (pathlib.Path(__file__).parents[2] / "README.md").read_text().splitlines()
+    (line,) = [x for x in readme if x.startswith(prefix)]
+    return shlex.split(line.split("#")[0])[len(shlex.split(prefix)):]
+
+
+def _readme_serve_then_evaluate(ckpt, heldout, tmp_path):
+    """README's serve command (the main job's checkpoint, no dtype flag) then its evaluation command, as
+    written but for the port, folder and a short budget: the episodes are the held-out tasks the checkpoint
+    was adapted to, not the base's 20, and the policy is served in float32 (its own dtype)."""
+    import threading
+
+    from priorvla_jax.serving import cli
+    from priorvla_jax.serving.policy import Policy
+    from priorvla_jax.serving.server import PolicyServer
+    from priorvla_jax.sim import evaluate as ev
+
+    serve = _readme_command("python serve_policy.py")
+    assert "--param-dtype" not in serve
+    serve[serve.index("--checkpoint") + 1] = str(ckpt)
+    args = cli.parse_args(serve)
+    dtype = args.param_dtype or cli.served_dtype(args.config, args.checkpoint)
+    policy = Policy.from_checkpoint(args.config, args.checkpoint, param_dtype=dtype, num_steps=args.num_steps)
+    assert policy.metadata["evaluation"]["tasks"] == list(heldout) and policy.param_dtype == "float32"
+    server, ready = PolicyServer(policy, port=0), threading.Event()
+    thread = threading.Thread(target=lambda: __import__("asyncio").run(server.serve(ready)), daemon=True)
+    thread.start()
+    try:
+        assert ready.wait(60)
+        flags = _readme_command("python scripts/evaluate.py --benchmark metaworld --port 8000")
+        import tyro
+
+        config = tyro.cli(ev.EvalConfig, args=["--benchmark", "metaworld", "--port", "8000", *flags,
+                                               "--port", str(server.bound_port), "--out-dir", str(tmp_path / "eval"),
+                                               "--seeds", "10000", "--max-steps", "8"])
+        results = ev.evaluate(config, log=lambda _: None)
+    finally:
+        server.stop()
+        thread.join(30)
+    assert sorted({e["task"] for e in results["episodes"]}) == sorted(heldout)
+    assert len(results["episodes"]) == 2 * len(heldout)  # Easy and Hard, one seed
+    assert results["settings"]["execute_steps"] == made_k(ckpt)
+    assert json.loads((tmp_path / "eval" / "settings.json").read_text())["policy"]["params_digest"] == \
+        policy.params_digest
+
+
+def made_k(ckpt) -> int:
+    return json.loads((ckpt / "made.json").read_text())["evaluation"]["execute_steps"]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from priorvla_jax.errors import unknown_name_message
+from priorvla_jax.errors import UnknownNameError, unknown_name_message
 from priorvla_jax.models.pi05 import Pi05Config
 
 MODEL_CONFIGS: dict[str, Pi05Config] = {
@@ -70,5 +70,5 @@ MODEL_CONFIGS: dict[str, Pi05Config] = {
 
 def get_model_config(name: str) -> Pi05Config:
     if name not in MODEL_CONFIGS:
-        raise KeyError(unknown_name_message("model config", name, MODEL_CONFIGS))
+        raise UnknownNameError(unknown_name_message("model config", name, MODEL_CONFIGS))
     return MODEL_CONFIGS[name]

@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 import dataclasses
 
-from priorvla_jax.errors import unknown_name_message
+from priorvla_jax.errors import UnknownNameError, unknown_name_message
 from priorvla_jax.models.pi05 import Pi05Config
 from priorvla_jax.models.priorvla import PriorVLAConfig
 from priorvla_jax.models.specs import ModelSpec, Pi05FinetuneSpec
@@ -43,5 +43,5 @@ VARIANTS: dict[str, tuple[str, Callable[[Pi05Config], ModelSpec]]] = {
 
 def get_variant(name: str, base: Pi05Config) -> ModelSpec:
     if name not in VARIANTS:
-        raise KeyError(unknown_name_message("model variant", name, VARIANTS))
+        raise UnknownNameError(unknown_name_message("model variant", name, VARIANTS))
     return VARIANTS[name][1](base)

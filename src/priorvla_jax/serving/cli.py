@@ -24,7 +24,8 @@ class ServeArgs:
     default_prompt: str | None = None  # prompt for requests without one (None: the config's)
     max_message_mb: float = 32.0  # largest request accepted, in MiB
     num_steps: int = 10  # Euler steps of the flow-matching sampler
-    param_dtype: Literal["bfloat16", "float32"] = "bfloat16"  # dtype the weights are served in
+    # dtype the weights are served in (None: the checkpoint's own, its made.json's model dtype, else the config's)
+    param_dtype: Literal["bfloat16", "float32"] | None = None
     max_batch: int = 1  # micro-batch up to this many concurrent requests
     batch_timeout_ms: float = 0.0  # wait this long to fill a micro-batch
     seed: int = 0  # seeds the noise of requests that carry no noise_seed
@@ -45,6 +46,14 @@ def micro_batch_sizes(max_batch: int) -> tuple[int, ...]:
         sizes.add(b)
         b *= 2
     return tuple(sorted(sizes))
+
+
+def served_dtype(config_name: str, checkpoint: str) -> str:
+    """The dtype a checkpoint is served in when --param-dtype is not given: the one it was trained in."""
+    from priorvla_jax.training import made
+    from priorvla_jax.training.config import get_config
+
+    return made.checkpoint_dtype(get_config(config_name), checkpoint)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -70,11 +79,12 @@ def main(argv: list[str] | None = None) -> int:
 
     # A wrong config name, checkpoint path or checkpoint: one message, exit status 1 (--debug: traceback).
     with reported_as_message(debug=args.debug, prog="serve_policy.py"):
+        param_dtype = args.param_dtype or served_dtype(args.config, args.checkpoint)
         policy = Policy.from_checkpoint(
             args.config,
             args.checkpoint,
             num_steps=args.num_steps,
-            param_dtype=args.param_dtype,
+            param_dtype=param_dtype,
             default_prompt=args.default_prompt,
             seed=args.seed,
             batch_sizes=micro_batch_sizes(args.max_batch),

@@ -21,7 +21,6 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 import dataclasses
 import functools
-import json
 import logging
 import pathlib
 import threading
@@ -72,19 +71,27 @@ def _compiled_sampler(model_spec, num_steps: int):
 
 
 def evaluation_settings(config_name: str, checkpoint_dir: str | pathlib.Path) -> dict:
-    """The closed-loop settings a checkpoint's made.json recommends ("evaluation": benchmark, actions executed
-    per query, ensembling, image size, cameras, episode cap), from the checkpoint folder's made.json or, for a
-    training step folder of a config adapted from a shipped base, the base's; {} when neither has any."""
+    """The closed-loop settings a checkpoint's made.json recommends ("evaluation": benchmark, tasks, actions
+    executed per query, ensembling, image size, cameras, episode cap; training/made.py), from the checkpoint
+    folder's made.json or, for a step folder saved before runs wrote one, the base's of its config; {} when
+    neither has any."""
+    from priorvla_jax.training import made
     from priorvla_jax.training.config import get_config
 
-    base_dir = get_config(config_name).data.base_checkpoint_dir
-    for folder in (pathlib.Path(checkpoint_dir), *([pathlib.Path(base_dir)] if base_dir else [])):
-        made = folder / "made.json"
-        if made.is_file():
-            settings = json.loads(made.read_text()).get("evaluation")
-            if isinstance(settings, dict):
-                return settings
-    return {}
+    return made.evaluation_settings(checkpoint_dir, get_config(config_name).data.base_checkpoint_dir)
+
+
+def params_digest(params) -> str:
+    """A digest of a parameter tree as served (every array's path, dtype, shape and bytes): the identity of
+    the policy's weights, sent in the metadata so that an evaluation folder can refuse to mix two policies."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+    for path, value in sorted(tree_paths.flatten(params).items()):
+        arr = np.ascontiguousarray(np.asarray(value))
+        h.update(f"{path}|{arr.dtype.str}|{arr.shape}|".encode())
+        h.update(arr.view(np.uint8).reshape(-1).data if arr.size else b"")
+    return h.hexdigest()
 
 
 class Policy:
@@ -152,7 +159,10 @@ class Policy:
             {p: tuple(v.shape) for p, v in tree_paths.flatten(self.model.param_shapes()).items()},
             f"parameters for config {self.config_name!r}",
         )
-        self.params = jax.device_put(pi05.cast_floating(params, dtype))
+        served = pi05.cast_floating(params, dtype)
+        self.params_digest = params_digest(served)
+        self.checkpoint: str | None = None  # the folder it was loaded from (from_checkpoint)
+        self.params = jax.device_put(served)
         self.batch_sizes = tuple(sorted(set(int(b) for b in batch_sizes)))
         if not self.batch_sizes or self.batch_sizes[0] < 1:
             raise ValueError(f"batch_sizes must be positive integers, got {batch_sizes}")
@@ -186,7 +196,9 @@ class Policy:
                 f"assets/{train_config.data.resolved_asset_id()}/norm_stats.json next to params/"
             )
         kwargs.setdefault("evaluation", evaluation_settings(config_name, checkpoint_dir))
-        return cls(train_config, params, load_norm_stats(stats_file), **kwargs)
+        policy = cls(train_config, params, load_norm_stats(stats_file), **kwargs)
+        policy.checkpoint = str(checkpoint_dir.resolve())
+        return policy
 
     @property
     def action_dim(self) -> int:
@@ -206,7 +218,15 @@ class Policy:
             "num_steps": self.num_steps,
             **{k: list(v) if isinstance(v, tuple) else v for k, v in self.policy_spec.metadata},
             **({"evaluation": self.evaluation} if self.evaluation else {}),
+            "policy_id": self.identity,
         }
+
+    @property
+    def identity(self) -> dict[str, Any]:
+        """What makes this policy this one: config, checkpoint folder, served dtype, sampler steps and the
+        digest of its weights as served (an evaluation folder pins it: sim/evaluate.py)."""
+        return {"config_name": self.config_name, "checkpoint": self.checkpoint, "param_dtype": self.param_dtype,
+                "num_steps": self.num_steps, "params_digest": self.params_digest}
 
     def warmup(self) -> None:
         """Compiles and runs the sampler once per batch size."""

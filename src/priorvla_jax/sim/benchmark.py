@@ -41,6 +41,7 @@ import time
 import numpy as np
 
 from priorvla_jax import paths
+from priorvla_jax.errors import SettingError
 from priorvla_jax.sim import episode_log
 from priorvla_jax.sim.media import plot_success_rates
 
@@ -129,7 +130,7 @@ _SUITES = {"metaworld": _metaworld, "aloha": _aloha}
 
 def suite(name: str) -> Suite:
     if name not in _SUITES:
-        raise ValueError(f"unknown benchmark {name!r}; the grid runs {list(_SUITES)}")
+        raise SettingError(f"unknown benchmark {name!r}; the grid runs {list(_SUITES)}")
     return _SUITES[name]()
 
 
@@ -219,42 +220,42 @@ class BenchmarkConfig:
             if getattr(self, name) is None:
                 object.__setattr__(self, name, value)
         if self.steps is None:
-            raise ValueError(f"with demos={self.demos}, give steps too (one per regime)")
+            raise SettingError(f"with demos={self.demos}, give steps too (one per regime)")
         from priorvla_jax.sim import benchmarks
 
         bench = benchmarks.get(self.benchmark)
         unknown = [t for t in self.tasks if t not in bench.tasks]
         if unknown or not self.tasks:
-            raise ValueError(f"unknown {self.benchmark} tasks {unknown or '()'}; tasks: {list(bench.tasks)}")
+            raise SettingError(f"unknown {self.benchmark} tasks {unknown or '()'}; tasks: {list(bench.tasks)}")
         not_base = [t for t in self.base_tasks if t not in bench.base_tasks]
         if not_base or not self.base_tasks:
-            raise ValueError(f"base_tasks {not_base or '()'} are not the base's tasks: {list(bench.base_tasks)}")
+            raise SettingError(f"base_tasks {not_base or '()'} are not the base's tasks: {list(bench.base_tasks)}")
         seen = [t for t in self.tasks if t in bench.base_tasks]
         if seen:
-            raise ValueError(f"tasks {seen} are the base's own pretraining tasks, not held-out ones; the "
+            raise SettingError(f"tasks {seen} are the base's own pretraining tasks, not held-out ones; the "
                              f"benchmark's held-out tasks: {list(s.heldout_tasks)}")
         if not self.demos or list(self.demos) != sorted(set(self.demos)) or self.demos[0] < 1:
-            raise ValueError(f"demos must be distinct positive counts in ascending order, got {self.demos}")
+            raise SettingError(f"demos must be distinct positive counts in ascending order, got {self.demos}")
         if len(self.steps) != len(self.demos) or min(self.steps) < 1:
-            raise ValueError(f"steps must give a positive count per regime ({len(self.demos)}: demos "
+            raise SettingError(f"steps must give a positive count per regime ({len(self.demos)}: demos "
                              f"{self.demos}), got {self.steps}")
         bad = [n for n in self.other_demos if n not in self.demos]
         if bad:
-            raise ValueError(f"other_demos {bad} are not regimes of demos={self.demos}")
+            raise SettingError(f"other_demos {bad} are not regimes of demos={self.demos}")
         for name in ("main_methods", "other_methods"):
             self._check_methods(getattr(self, name), name, s.config_suffix)
         if min(self._episode_counts()) < 1 or self.base_task_episodes < 0:
-            raise ValueError(f"main_eval_episodes and other_eval_episodes must be positive and base_task_episodes "
+            raise SettingError(f"main_eval_episodes and other_eval_episodes must be positive and base_task_episodes "
                              f"at least 0, got {self._episode_counts()} and {self.base_task_episodes}")
         eval_end = self.eval_seed + max(self.seeds_per_task(n) for n in self._episode_counts())
         pool_end = self.pool_seed + 4 * max(self.demos)  # the seeds the pool may try
         if self.pool_seed < eval_end and self.eval_seed < pool_end:
-            raise ValueError(f"the demo pool's seeds [{self.pool_seed}, {pool_end}) may overlap the evaluation "
+            raise SettingError(f"the demo pool's seeds [{self.pool_seed}, {pool_end}) may overlap the evaluation "
                              f"seeds [{self.eval_seed}, {eval_end})")
         known = {f"{m}/{r}" for m, r in self.cells()}
         unknown = [c for c in self.only if c not in known]
         if unknown:
-            raise ValueError(f"unknown cells {unknown}; the grid has {sorted(known)}")
+            raise SettingError(f"unknown cells {unknown}; the grid has {sorted(known)}")
 
     @staticmethod
     def _check_methods(methods, field, suffix):
@@ -262,7 +263,7 @@ class BenchmarkConfig:
 
         bad = [m for m in methods if m not in variants.VARIANTS]
         if bad:
-            raise ValueError(f"{field}: {bad} are not model variants (configs are <variant>{suffix}); variants: "
+            raise SettingError(f"{field}: {bad} are not model variants (configs are <variant>{suffix}); variants: "
                              f"{sorted(variants.VARIANTS)}")
 
     def _episode_counts(self) -> tuple[int, ...]:
@@ -368,7 +369,7 @@ def train_seconds(exp: pathlib.Path, last: int) -> float:
     rows = {}
     for n, rec in enumerate(run_metrics(exp, last), 1):
         if "steps_per_s" not in rec:
-            raise ValueError(f"{exp / 'metrics.jsonl'}:{n}: a metrics record without 'steps_per_s': {rec}")
+            raise SettingError(f"{exp / 'metrics.jsonl'}:{n}: a metrics record without 'steps_per_s': {rec}")
         rows[int(rec["step"])] = float(rec["steps_per_s"])
     total, prev = 0.0, 0
     for step in sorted(rows):
@@ -399,7 +400,7 @@ def evaluations(bench: BenchmarkConfig, method: str, cell: pathlib.Path) -> dict
 
 def run_cell(bench: BenchmarkConfig, method: str, regime: str, log: Callable[[str], None] = print,
              progress: bool = False) -> dict:
-    """Trains (unless the base; with a progress bar if `progress`) and evaluates one cell; writes and returns
+    """Trains (unless the base) and evaluates one cell, with progress bars if `progress`; writes and returns
     its cell.json record."""
     from priorvla_jax.serving.policy import Policy
     from priorvla_jax.sim.evaluate import evaluate
@@ -416,7 +417,8 @@ def run_cell(bench: BenchmarkConfig, method: str, regime: str, log: Callable[[st
     summaries, settings = {}, {}
     for what, eval_config in evaluations(bench, method, cell).items():
         log(f"evaluating {method}/{regime}: {what} ({len(eval_config.episodes())} episodes)")
-        results = evaluate(eval_config, log=lambda _: None, infer=policy.infer, metadata=policy.metadata)
+        results = evaluate(eval_config, log=lambda _: None, infer=policy.infer, metadata=policy.metadata,
+                           progress=progress)
         summaries[what], settings[what] = results["summary"], results["settings"]
     eval_s = eval_seconds(*(cell / what for what in summaries))
     if bench.is_main(method) and method != BASE_METHOD:
@@ -592,23 +594,28 @@ def replace_marked_block(path: pathlib.Path, table: str) -> None:
     """Replaces the text between TABLE_BEGIN and TABLE_END in `path` (both markers must be there)."""
     text = path.read_text()
     if TABLE_BEGIN not in text or TABLE_END not in text:
-        raise ValueError(f"{path} has no '{TABLE_BEGIN}' ... '{TABLE_END}' block to replace")
+        raise SettingError(f"{path} has no '{TABLE_BEGIN}' ... '{TABLE_END}' block to replace")
     head, rest = text.split(TABLE_BEGIN, 1)
     _, tail = rest.split(TABLE_END, 1)
     path.write_text(f"{head}{TABLE_BEGIN}\n{table}\n{TABLE_END}{tail}")
 
 
+# Fields that do not change a cell's numbers: the selection, the folders (they may move) and whether videos are
+# written (they may be turned on for the cells still to run).
+UNRECORDED = ("only", "out_dir", "pool_dir", "save_videos")
+
+
 def check_settings(bench: BenchmarkConfig) -> None:
     """Records the grid's settings in out_dir; refuses an out_dir whose cells were made with other ones
-    (`only` aside, it selects cells of the same grid; the folders aside, they may move)."""
+    (UNRECORDED aside)."""
     path = pathlib.Path(bench.out_dir) / SETTINGS_FILE
-    settings = {k: v for k, v in dataclasses.asdict(bench).items() if k not in ("only", "out_dir", "pool_dir")}
+    settings = {k: v for k, v in dataclasses.asdict(bench).items() if k not in UNRECORDED}
     settings = json.loads(json.dumps(settings))  # tuples -> lists, as they are read back
     if path.is_file():
-        recorded = json.loads(path.read_text())
+        recorded = {k: v for k, v in json.loads(path.read_text()).items() if k not in UNRECORDED}
         if recorded != settings:
             changed = sorted(k for k in settings.keys() | recorded.keys() if settings.get(k) != recorded.get(k))
-            raise ValueError(f"{bench.out_dir} holds a benchmark run with other settings ({path}: {changed} "
+            raise SettingError(f"{bench.out_dir} holds a benchmark run with other settings ({path}: {changed} "
                              f"differ); use another out_dir or delete it")
         return
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -11,6 +11,8 @@ from collections.abc import Callable
 import dataclasses
 from typing import Any
 
+from priorvla_jax.errors import SettingError
+
 
 @dataclasses.dataclass(frozen=True)
 class Benchmark:
@@ -27,6 +29,7 @@ class Benchmark:
         policy_config: the config of the shipped base (an in-process checkpoint's default).
         defaults: the evaluation settings when neither the user nor the policy gives them.
         make_env: (task, mode, pool, cameras, height, width, max_steps, prompt) -> env.
+        fps: the env's control rate, steps per second (videos play at it: real time).
         group: task -> difficulty group (None: no groups).
     """
 
@@ -40,6 +43,7 @@ class Benchmark:
     policy_config: str
     defaults: dict[str, Any]
     make_env: Callable[..., Any]
+    fps: float
     group: Callable[[str], str] | None = None
 
 
@@ -58,7 +62,8 @@ def _aloha() -> Benchmark:
                 "width": 112, "cameras": list(env_lib.CAMERAS)}
     return Benchmark(name="aloha", tasks=scenes.TASKS, base_tasks=scenes.BASE_TASKS, action_dim=14,
                      cameras=tuple(env_lib.CAMERAS), video_camera="cam_high", max_reward=env_lib.MAX_REWARD,
-                     policy_config="pi05_sim_base", defaults=defaults, make_env=make_env)
+                     policy_config="pi05_sim_base", defaults=defaults, make_env=make_env,
+                     fps=1 / env_lib.CONTROL_DT)
 
 
 def _metaworld() -> Benchmark:
@@ -75,7 +80,7 @@ def _metaworld() -> Benchmark:
     return Benchmark(name="metaworld", tasks=tasks.all_tasks(), base_tasks=tasks.BASE_TASKS,
                      action_dim=env_lib.ACTION_DIM, cameras=tuple(env_lib.CAMERAS), video_camera="corner",
                      max_reward=1, policy_config="pi05_mw_base", defaults=defaults, make_env=make_env,
-                     group=tasks.group)
+                     fps=env_lib.CONTROL_HZ, group=tasks.group)
 
 
 _FACTORIES = {"aloha": _aloha, "metaworld": _metaworld}
@@ -84,5 +89,5 @@ NAMES = tuple(_FACTORIES)
 
 def get(name: str) -> Benchmark:
     if name not in _FACTORIES:
-        raise ValueError(f"unknown benchmark {name!r}; benchmarks: {list(_FACTORIES)}")
+        raise SettingError(f"unknown benchmark {name!r}; benchmarks: {list(_FACTORIES)}")
     return _FACTORIES[name]()

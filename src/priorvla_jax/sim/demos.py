@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from priorvla_jax.errors import UserError
+from priorvla_jax.errors import SettingError, UserError
 
 FPS = 50
 IMAGE_WRITER_THREADS = 2
@@ -172,17 +172,17 @@ def _read_staged(path: pathlib.Path, cameras: tuple[str, ...]) -> tuple[str, np.
     with np.load(path) as z:  # each z[key] decompresses the whole array: read every array once
         missing = [k for k in ("prompt", "states", "actions", *(f"image_{c}" for c in cameras)) if k not in z.files]
         if missing:
-            raise ValueError(f"staged episode {path} lacks {missing}: expected prompt, states [T, S], actions "
+            raise SettingError(f"staged episode {path} lacks {missing}: expected prompt, states [T, S], actions "
                              f"[T, A] and image_<camera> [T, 3, H, W] for the cameras {list(cameras)}")
         prompt, states, actions = str(z["prompt"]), z["states"], z["actions"]
         images = {c: z[f"image_{c}"] for c in cameras}
     n = len(states)
     if states.ndim != 2 or actions.ndim != 2 or len(actions) != n or n == 0:
-        raise ValueError(f"staged episode {path}: expected states [T, S] and actions [T, A] with the same T > 0, "
+        raise SettingError(f"staged episode {path}: expected states [T, S] and actions [T, A] with the same T > 0, "
                          f"got {states.shape} and {actions.shape}")
     for c, img in images.items():
         if img.dtype != np.uint8 or img.ndim != 4 or img.shape[:2] != (n, 3):
-            raise ValueError(f"staged episode {path}: expected image_{c} uint8 [{n}, 3, H, W], got {img.dtype} "
+            raise SettingError(f"staged episode {path}: expected image_{c} uint8 [{n}, 3, H, W], got {img.dtype} "
                              f"{img.shape}")
     # Channel-last per frame, as LeRobot's image features are stored (height, width, channels).
     return prompt, states.astype(np.float32), actions.astype(np.float32), {
@@ -208,7 +208,7 @@ def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple
     episode must have the same. fps: the simulator's control rate (ALOHA's 50 Hz by default). Written into
     the staging folder, then renamed to `root` (publishing)."""
     if not staged:
-        raise ValueError(f"no staged episodes to write to {root}")
+        raise SettingError(f"no staged episodes to write to {root}")
     with publishing(root) as partial:
         _write_lerobot(partial, staged, cameras, repo_id, fps)
 
@@ -226,7 +226,7 @@ def _write_lerobot(root: pathlib.Path, staged: list[pathlib.Path], cameras: tupl
             ds = LeRobotDataset.create(repo_id, fps=fps, features=features, root=root, use_videos=False,
                                        image_writer_threads=IMAGE_WRITER_THREADS)
         elif (shapes := _features(states, actions, images)) != features:
-            raise ValueError(f"staged episode {path} has the features {shapes}, expected the first episode's "
+            raise SettingError(f"staged episode {path} has the features {shapes}, expected the first episode's "
                              f"({staged[0]}) {features}")
         for t in range(len(states)):
             frame = {f"observation.images.{c}": images[c][t] for c in cameras}
@@ -311,11 +311,11 @@ def generate(
 
     out = pathlib.Path(root)
     if num_episodes < 1:
-        raise ValueError(f"num_episodes must be positive, got {num_episodes}")
+        raise SettingError(f"num_episodes must be positive, got {num_episodes}")
     if not tasks or len(set(tasks)) != len(tasks):
-        raise ValueError(f"tasks must be distinct names from {scenes.TASKS}, got {tasks}")
+        raise SettingError(f"tasks must be distinct names from {scenes.TASKS}, got {tasks}")
     if workers < 1:
-        raise ValueError(f"workers must be at least 1, got {workers}")
+        raise SettingError(f"workers must be at least 1, got {workers}")
     max_steps = max_steps or env_lib.MAX_STEPS
     configs = {task: env_lib.SimConfig(task=task, cameras=tuple(cameras), height=height, width=width,
                                        scene=scenes.SceneConfig(mode=mode, pool=pool), max_steps=max_steps)

@@ -21,6 +21,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from priorvla_jax.errors import SettingError
 from priorvla_jax.sim import scenes
 
 CONTROL_DT = 0.02  # 50 Hz
@@ -70,14 +71,14 @@ class SimConfig:
 
     def __post_init__(self):
         if self.task not in scenes.TASKS:
-            raise ValueError(f"SimConfig.task must be one of {scenes.TASKS}, got {self.task!r}")
+            raise SettingError(f"SimConfig.task must be one of {scenes.TASKS}, got {self.task!r}")
         unknown = [c for c in self.cameras if c not in CAMERAS]
         if unknown or len(set(self.cameras)) != len(self.cameras):
-            raise ValueError(f"SimConfig.cameras must be distinct names from {tuple(CAMERAS)}, got {self.cameras}")
+            raise SettingError(f"SimConfig.cameras must be distinct names from {tuple(CAMERAS)}, got {self.cameras}")
         if self.height < 8 or self.width < 8:
-            raise ValueError(f"SimConfig image size must be at least 8x8, got {self.height}x{self.width}")
+            raise SettingError(f"SimConfig image size must be at least 8x8, got {self.height}x{self.width}")
         if self.max_steps < 1:
-            raise ValueError(f"SimConfig.max_steps must be positive, got {self.max_steps}")
+            raise SettingError(f"SimConfig.max_steps must be positive, got {self.max_steps}")
 
     @property
     def task_prompt(self) -> str:
@@ -100,7 +101,7 @@ def sample_object_poses(task: str, seed: int) -> np.ndarray:
 
 def check_seed(seed) -> int:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
-        raise ValueError(f"episodes are defined by an explicit integer seed in [0, 2**32), got {seed!r}")
+        raise SettingError(f"episodes are defined by an explicit integer seed in [0, 2**32), got {seed!r}")
     return int(seed)
 
 

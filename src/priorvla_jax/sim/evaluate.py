@@ -37,9 +37,17 @@ from typing import Any
 
 import numpy as np
 
+from priorvla_jax.errors import SettingError, UserError
 from priorvla_jax.sim import benchmarks, scenes
 from priorvla_jax.sim.env import check_seed
-from priorvla_jax.sim.episode_log import SETTINGS_FILE, append_record, check_settings, load_records
+from priorvla_jax.sim.episode_log import (
+    SETTINGS_FILE,
+    append_record,
+    check_policy,
+    check_settings,
+    load_records,
+    record_settings,
+)
 from priorvla_jax.sim.media import plot_success_rates, video_support, write_video
 from priorvla_jax.sim.stats import summarize, summarize_groups
 
@@ -54,6 +62,10 @@ class EvaluationError(RuntimeError):
     """An episode could not be evaluated (server error frame, bad reply, lost connection)."""
 
 
+class ServerUnreachableError(UserError, ConnectionError):
+    """No policy server accepted the connection within connect_timeout."""
+
+
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
     """Closed-loop evaluation of a served policy on a simulated benchmark.
@@ -65,7 +77,8 @@ class EvalConfig:
         api_key: sent as `Authorization: Api-Key ...` when set.
         out_dir: where results, the resume log, the plot and videos go.
         tasks: the benchmark's task names (ALOHA: transfer_cube, insertion, transfer_cube_mirrored; Meta-World:
-            its 50, without "-v3"); None: the shipped base's tasks.
+            its 50, without "-v3"); None: the policy's (the tasks it was trained on, from its made.json or the
+            server's metadata; a resumed folder's own), else the shipped base's.
         modes: any of "easy", "hard"; Hard draws from `hard_pool` (the held-out "eval" pool by default).
         seeds: episode seeds, run in every task x mode.
         execute_steps: k, actions executed from each returned chunk before querying again; None: the policy's.
@@ -116,18 +129,18 @@ class EvalConfig:
 
     def __post_init__(self):
         if self.benchmark is not None and self.benchmark not in benchmarks.NAMES:
-            raise ValueError(f"EvalConfig.benchmark must be one of {benchmarks.NAMES}, got {self.benchmark!r}")
+            raise SettingError(f"EvalConfig.benchmark must be one of {benchmarks.NAMES}, got {self.benchmark!r}")
         bad_modes = [m for m in self.modes if m not in MODES]
         if not self.modes or bad_modes or len(set(self.modes)) != len(self.modes):
-            raise ValueError(f"EvalConfig.modes must be distinct names from {MODES}, got {self.modes}")
+            raise SettingError(f"EvalConfig.modes must be distinct names from {MODES}, got {self.modes}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
-            raise ValueError(f"EvalConfig.seeds must be a non-empty list of distinct seeds, got {self.seeds}")
+            raise SettingError(f"EvalConfig.seeds must be a non-empty list of distinct seeds, got {self.seeds}")
         for s in self.seeds:
             check_seed(s)
         if self.execute_steps is not None and self.execute_steps < 1:
-            raise ValueError(f"EvalConfig.execute_steps must be positive, got {self.execute_steps}")
+            raise SettingError(f"EvalConfig.execute_steps must be positive, got {self.execute_steps}")
         if self.temporal_ensemble is not None and not (np.isfinite(self.temporal_ensemble) and self.temporal_ensemble >= 0):
-            raise ValueError(f"EvalConfig.temporal_ensemble must be None or a finite m >= 0, got {self.temporal_ensemble}")
+            raise SettingError(f"EvalConfig.temporal_ensemble must be None or a finite m >= 0, got {self.temporal_ensemble}")
         if self.checkpoint is not None and not (pathlib.Path(self.checkpoint) / "params").is_dir():
             raise FileNotFoundError(f"EvalConfig.checkpoint: no params/ in {self.checkpoint} (expected an export of "
                                     "scripts/pretrain_*_base.py or a training checkpoint's step folder)")
@@ -135,17 +148,17 @@ class EvalConfig:
             bench = self.bench
             bad_tasks = [t for t in self.tasks or () if t not in bench.tasks]
             if self.tasks is not None and (not self.tasks or bad_tasks or len(set(self.tasks)) != len(self.tasks)):
-                raise ValueError(f"EvalConfig.tasks must be distinct {bench.name} tasks from {bench.tasks}, got {self.tasks}")
+                raise SettingError(f"EvalConfig.tasks must be distinct {bench.name} tasks from {bench.tasks}, got {self.tasks}")
             if self.video_camera is not None and self.video_camera not in bench.cameras:
-                raise ValueError(f"EvalConfig.video_camera {self.video_camera!r} is not a {bench.name} camera: "
+                raise SettingError(f"EvalConfig.video_camera {self.video_camera!r} is not a {bench.name} camera: "
                                  f"{list(bench.cameras)}")
             bad_cams = [c for c in self.cameras or () if c not in bench.cameras]
             if self.cameras is not None and (bad_cams or len(set(self.cameras)) != len(self.cameras)):
-                raise ValueError(f"EvalConfig.cameras must be distinct {bench.name} cameras from {bench.cameras}, "
+                raise SettingError(f"EvalConfig.cameras must be distinct {bench.name} cameras from {bench.cameras}, "
                                  f"got {self.cameras}")
         if self.resolved_fields_set:
             if self.save_videos and self.video_size is None and self.video_camera not in self.cameras:
-                raise ValueError(f"EvalConfig.video_camera {self.video_camera!r} is not among the cameras "
+                raise SettingError(f"EvalConfig.video_camera {self.video_camera!r} is not among the cameras "
                                  f"{self.cameras} (set video_size to render it apart)")
             self.env(self.tasks[0], "easy").close()  # validates cameras, image size, max_steps, pool
 
@@ -171,8 +184,9 @@ class EvalConfig:
             if getattr(self, f) is None:
                 value = policy_settings.get(f, bench.defaults[f]) if f != "temporal_ensemble" else policy_settings.get(f)
                 fill[f] = tuple(value) if f == "cameras" else value
+        tasks = self.tasks or tuple(policy_settings.get("tasks") or ()) or bench.base_tasks
         return dataclasses.replace(
-            self, benchmark=benchmark, tasks=self.tasks or bench.base_tasks,
+            self, benchmark=benchmark, tasks=tasks,
             video_camera=self.video_camera or bench.video_camera,
             policy_config=self.policy_config or policy_settings.get("policy_config") or bench.policy_config, **fill)
 
@@ -184,7 +198,7 @@ class EvalConfig:
     def settings(self) -> dict[str, Any]:
         """What defines an episode's outcome (besides the policy); must match on resume (resolved settings)."""
         if not self.resolved_fields_set:
-            raise ValueError("EvalConfig.settings() needs resolved settings: call resolved() first")
+            raise SettingError("EvalConfig.settings() needs resolved settings: call resolved() first")
         ensemble = {} if self.temporal_ensemble is None else {"temporal_ensemble": self.temporal_ensemble}
         if self.checkpoint is not None:  # the policy too, when it is known: a rerun may not mix two
             ensemble["checkpoint"] = str(pathlib.Path(self.checkpoint).resolve())
@@ -304,20 +318,36 @@ def recorded_metadata(out_dir: pathlib.Path) -> Any:
 
 
 def recorded_settings(out_dir: pathlib.Path) -> dict | None:
-    """The settings a folder's episodes were run with (None for a new folder)."""
+    """The settings a folder's episodes were run with (None for a new folder, or one whose first attempt
+    logged no episode)."""
     path = out_dir / SETTINGS_FILE
-    return json.loads(path.read_text()) if path.is_file() else None
+    return json.loads(path.read_text()) if path.is_file() and load_records(out_dir) else None
 
 
-def _connect(config: EvalConfig):
+def connect(host: str, port: int | None, api_key: str | None, timeout: float, log: Callable[[str], None] = print):
+    """A client of the policy server at host:port, waiting up to `timeout` s for it to accept (saying so);
+    ServerUnreachableError when none does."""
     from priorvla_jax.serving.client import WebsocketClient
 
+    where = host if port is None else f"{host}:{port}"
+    log(f"connecting to the policy server at {where} (waiting up to {timeout:.0f} s for it to start)")
     try:
-        return WebsocketClient(config.host, config.port, api_key=config.api_key,
-                               connect_timeout=config.connect_timeout)
-    except Exception as err:
-        where = config.host if config.port is None else f"{config.host}:{config.port}"
-        raise EvaluationError(f"cannot connect to the policy server at {where}: {err}") from err
+        return WebsocketClient(host, port, api_key=api_key, connect_timeout=timeout)
+    except (ConnectionRefusedError, OSError) as err:
+        raise ServerUnreachableError(
+            f"no policy server at {where} after {timeout:.0f} s ({err}): start one (python serve_policy.py --config "
+            f"... --checkpoint ... --port {port}), or evaluate a checkpoint in this process with --checkpoint") from err
+
+
+def _connect(config: EvalConfig, log: Callable[[str], None] = print):
+    return connect(config.host, config.port, config.api_key, config.connect_timeout, log)
+
+
+def policy_identity(metadata: Any) -> dict | None:
+    """The policy's identity in a server's metadata ("policy_id": config, checkpoint, dtype, digest of its
+    weights; serving/policy.py), None when the server does not say (e.g. openpi's)."""
+    identity = metadata.get("policy_id") if isinstance(metadata, dict) else None
+    return dict(identity) if isinstance(identity, dict) else None
 
 
 def policy_settings(metadata: Any) -> dict:
@@ -339,7 +369,7 @@ def checkpoint_settings(config: EvalConfig) -> dict:
 
 def evaluate(
     config: EvalConfig, log: Callable[[str], None] = print, *, infer: Callable[[dict], dict] | None = None,
-    metadata: Any = None,
+    metadata: Any = None, progress: bool = False,
 ) -> dict:
     """Runs every episode not yet in `out_dir`, then writes results.json and the plot. Returns the results.
 
@@ -350,7 +380,9 @@ def evaluate(
     Unset settings are resolved (EvalConfig.resolved) from the folder's recorded settings when it is being
     resumed, else from the policy: `metadata`, the checkpoint's made.json, or the server's metadata frame.
     With nothing left to run, no policy is asked for its metadata: results.json keeps the one recorded
-    by the run that ran the episodes (unless `metadata` is given).
+    by the run that ran the episodes (unless `metadata` is given). Episodes of another policy than the
+    folder's (its identity in the metadata: serving/policy.py) are refused. progress: a bar of the episodes
+    done and their successes so far.
     """
     out_dir = pathlib.Path(config.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -363,7 +395,7 @@ def evaluate(
     elif config.checkpoint is not None:
         config = config.resolved(checkpoint_settings(config))
     else:
-        client = _connect(config)
+        client = _connect(config, log)
         metadata = client.get_server_metadata()
         config = config.resolved(policy_settings(metadata))
     try:
@@ -387,31 +419,46 @@ def evaluate(
                                             num_steps=config.num_denoise_steps)
             infer, metadata = policy.infer, {**policy.metadata, "checkpoint": config.settings()["checkpoint"]}
         if pending and infer is None and client is None:
-            client = _connect(config)
+            client = _connect(config, log)
             metadata = client.get_server_metadata()
         if pending:
-            _run_pending(config, infer or client.infer, pending, records, out_dir, video_camera, log)
+            identity = policy_identity(metadata)
+            check_policy(out_dir, identity)
+            _run_pending(config, infer or client.infer, pending, records, out_dir, video_camera, log, progress,
+                         lambda: record_settings(out_dir, config.settings(), tasks=config.tasks, identity=identity))
     finally:
         if client is not None:
             client.close()
     return write_results(config, records, out_dir, metadata)
 
 
-def _run_pending(config, infer, pending, records, out_dir, video_camera, log) -> None:
+def _run_pending(config, infer, pending, records, out_dir, video_camera, log, progress, record_settings_once) -> None:
+    """Runs the pending episodes in order, logging each; settings.json is written when the first finishes (a
+    first attempt that fails earlier leaves the folder unbound)."""
+    from tqdm import tqdm
+
     envs: dict[tuple[str, str], Any] = {}
+    bar = tqdm(total=len(pending), desc=f"{config.bench.name} episodes", unit="ep", disable=not progress)
+    successes = 0
     try:
-        for task, mode, seed in pending:
+        for i, (task, mode, seed) in enumerate(pending):
             if (task, mode) not in envs:
                 envs[(task, mode)] = config.env(task, mode)
             record, frames = run_episode(envs[(task, mode)], infer, task, mode, seed, config.execute_steps,
                                          video_camera, config.video_size, config.temporal_ensemble,
                                          config.bench.action_dim)
             if video_camera is not None:
-                write_video(out_dir / "videos" / f"{task}_{mode}_seed{seed}.mp4", frames)
+                write_video(out_dir / "videos" / f"{task}_{mode}_seed{seed}.mp4", frames, config.bench.fps)
+            if i == 0:
+                record_settings_once()
             append_record(out_dir, record)
             records[(task, mode, seed)] = record
+            successes += bool(record["success"])
+            bar.update(1)
+            bar.set_postfix(successes=f"{successes}/{i + 1}", last=f"{task}/{mode}")
             log(f"{episode_name(task, mode, seed)}: success={record['success']} steps={record['steps']} "
                 f"max_reward={record['max_reward']}")
     finally:
+        bar.close()
         for e in envs.values():
             e.close()

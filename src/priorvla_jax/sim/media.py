@@ -1,15 +1,13 @@
-"""Pictures of an evaluation: the success-rate bar plot (PIL) and rollout videos (mp4 via imageio-ffmpeg)."""
+"""Pictures of an evaluation: the success-rate bar plot (PIL) and rollout videos (mp4, by imageio-ffmpeg's
+ffmpeg binary)."""
 
 from __future__ import annotations
 
 import importlib.util
 import pathlib
+import subprocess
 
 import numpy as np
-
-from priorvla_jax.sim import env as env_lib
-
-VIDEO_FPS = int(round(1 / env_lib.CONTROL_DT))
 
 
 def video_support() -> str | None:
@@ -19,13 +17,40 @@ def video_support() -> str | None:
     return None
 
 
-def write_video(path: pathlib.Path, frames: list[np.ndarray]) -> None:
-    import imageio.v2 as imageio
+def write_video(path: pathlib.Path, frames: list[np.ndarray], fps: float) -> None:
+    """An H.264 mp4 of frames [H, W, 3] uint8 playing at `fps` (the benchmark's control rate: real time).
 
+    ffmpeg is started without running Python in the child (no preexec_fn, process_group instead), so
+    CPython neither forks with its at-fork hooks (JAX warns that a fork of its threads may deadlock) nor runs
+    code between fork and exec; imageio's writer passes os.setpgrp as preexec_fn, which does both."""
+    from imageio_ffmpeg import get_ffmpeg_exe
+
+    if not frames:
+        raise ValueError(f"no frames to write to {path}")
+    h, w = np.asarray(frames[0]).shape[:2]
+    path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with imageio.get_writer(path, fps=VIDEO_FPS, codec="libx264", macro_block_size=16) as writer:
-        for frame in frames:
-            writer.append_data(frame)
+    cmd = [get_ffmpeg_exe(), "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
+           "-framerate", f"{fps}", "-i", "-", "-an", "-vcodec", "libx264", "-pix_fmt", "yuv420p",
+           # yuv420p needs even sizes: pad (black) rather than rescale, so pixels stay the policy's.
+           "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-r", f"{fps}", str(path)]
+    # process_group=0: the encoder is not interrupted by the user's Ctrl-C to the evaluation, as imageio's.
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            process_group=0)
+    try:
+        for i, frame in enumerate(frames):
+            frame = np.asarray(frame)
+            if frame.shape != (h, w, 3) or frame.dtype != np.uint8:
+                raise ValueError(f"video {path}: frame {i} is {frame.dtype} {frame.shape}, expected uint8 ({h}, {w}, 3)")
+            proc.stdin.write(np.ascontiguousarray(frame).tobytes())
+        proc.stdin.close()
+        err = proc.stderr.read().decode(errors="replace")
+        if proc.wait() != 0:
+            raise RuntimeError(f"ffmpeg failed writing {path} (exit {proc.returncode}): {err.strip()}")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 _COLOURS = {"easy": (70, 130, 180), "hard": (205, 92, 92)}

@@ -10,6 +10,7 @@ so a crash mid-save never leaves a directory that looks like a checkpoint; lefto
 
 from __future__ import annotations
 
+import json
 import pathlib
 import shutil
 
@@ -41,8 +42,10 @@ def _to_numpy(tree):
     return jax.tree.map(lambda x: np.asarray(jax.device_get(x)), tree)
 
 
-def save(exp_dir: pathlib.Path, step: int, *, params: dict, train_state: dict, assets: dict[str, str]) -> pathlib.Path:
-    """params: the nested tree to serve; train_state: a pytree; assets: {relative path: text}."""
+def save(exp_dir: pathlib.Path, step: int, *, params: dict, train_state: dict, assets: dict[str, str],
+         made: dict | None = None) -> pathlib.Path:
+    """params: the nested tree to serve; train_state: a pytree; assets: {relative path: text}; made: what the
+    step folder says of itself (training/made.py), written as its made.json."""
     final = exp_dir / str(step)
     tmp = exp_dir / f"{_TMP_PREFIX}{step}"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -55,6 +58,8 @@ def save(exp_dir: pathlib.Path, step: int, *, params: dict, train_state: dict, a
         path = tmp / "assets" / rel
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text)
+    if made is not None:
+        (tmp / "made.json").write_text(json.dumps(made, indent=1) + "\n")
     if final.exists():
         shutil.rmtree(final)
     tmp.rename(final)

@@ -26,6 +26,7 @@ from priorvla_jax.models import param_labels, params_io, pi05, tree_paths
 from priorvla_jax.models.observation import Observation
 from priorvla_jax.models.priorvla import PriorVLA
 from priorvla_jax.training import checkpoints, sharding
+from priorvla_jax.training import made as made_lib
 from priorvla_jax.training import state as state_lib
 from priorvla_jax.training.config import TrainConfig
 from priorvla_jax.training.optimizer import lr_schedule, make_optimizer
@@ -262,6 +263,7 @@ def train(
         stats = source.norm_stats_json()
         if stats is not None:
             assets[f"{config.data.resolved_asset_id()}/norm_stats.json"] = stats
+        made = made_lib.for_run(config)  # each step folder says what it is and how to evaluate it
         done = checkpoints.saved_steps(exp_dir)
         abstract_state, tx = init_state(config, model.param_shapes())  # the structure to shard and restore into
         shardings = sharding.fsdp_sharding(abstract_state, mesh, fsdp_min_size)
@@ -333,7 +335,8 @@ def train(
                     bar.update(1)
                 if save_now:
                     checkpoints.save(
-                        exp_dir, done_steps, params=served_params(state), train_state=_resume_payload(state), assets=assets
+                        exp_dir, done_steps, params=served_params(state), train_state=_resume_payload(state), assets=assets,
+                        made=made,
                     )
                     checkpoints.apply_keep_policy(exp_dir, keep_period=config.keep_period, keep_from=config.keep_from)
             if pending is not None:

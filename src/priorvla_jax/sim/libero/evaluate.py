@@ -24,8 +24,9 @@ import json
 import pathlib
 from typing import Any
 
+from priorvla_jax.errors import SettingError
 from priorvla_jax.sim import evaluate as sim_evaluate
-from priorvla_jax.sim.episode_log import append_record, check_settings, load_records
+from priorvla_jax.sim.episode_log import append_record, check_policy, check_settings, load_records, record_settings
 from priorvla_jax.sim.libero import suites
 from priorvla_jax.sim.media import plot_success_rates, video_support, write_video
 from priorvla_jax.sim.stats import summarize, summarize_groups
@@ -33,6 +34,7 @@ from priorvla_jax.sim.stats import summarize, summarize_groups
 RESULTS_FILE = sim_evaluate.RESULTS_FILE
 PLOT_FILE = sim_evaluate.PLOT_FILE
 VIDEO_CAMERA = "image"  # agentview, as openpi's client records it
+VIDEO_FPS = 20  # LIBERO's control rate (robosuite's control_freq): the videos play in real time
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,14 +87,14 @@ class LiberoEvalConfig:
     def __post_init__(self):
         suites.check_suite(self.suite)
         if not 1 <= self.num_trials <= 50:
-            raise ValueError(f"LiberoEvalConfig.num_trials must be in 1..50 (each task's initial states), got "
+            raise SettingError(f"LiberoEvalConfig.num_trials must be in 1..50 (each task's initial states), got "
                              f"{self.num_trials}")
         if self.replan_steps < 1:
-            raise ValueError(f"LiberoEvalConfig.replan_steps must be positive, got {self.replan_steps}")
+            raise SettingError(f"LiberoEvalConfig.replan_steps must be positive, got {self.replan_steps}")
         if self.tasks is not None:
             n = suites.num_tasks(self.suite)
             if not self.tasks or len(set(self.tasks)) != len(self.tasks) or not all(0 <= t < n for t in self.tasks):
-                raise ValueError(f"LiberoEvalConfig.tasks must be distinct task indices in 0..{n - 1} of "
+                raise SettingError(f"LiberoEvalConfig.tasks must be distinct task indices in 0..{n - 1} of "
                                  f"{self.suite}, got {self.tasks}")
         self.env_config(0)  # validates the env settings
 
@@ -157,11 +159,15 @@ def _recorded_metadata(out_dir: pathlib.Path) -> Any:
 
 
 def evaluate(config: LiberoEvalConfig, log: Callable[[str], None] = print, *,
-             infer: Callable[[dict], dict] | None = None, metadata: Any = None) -> dict:
+             infer: Callable[[dict], dict] | None = None, metadata: Any = None, progress: bool = False) -> dict:
     """Runs every episode not yet in `out_dir`, then writes results.json and the plot. Returns the results.
 
-    infer: query a policy in this process (e.g. `Policy.infer`) instead of the server at host:port. With
-    nothing left to run, no server is contacted and results.json keeps the metadata recorded before."""
+    infer: query a policy in this process (e.g. `Policy.infer`, with its `metadata`) instead of the server at
+    host:port. With nothing left to run, no server is contacted and results.json keeps the metadata recorded
+    before. Episodes of another policy than the folder's (its identity in the metadata) are refused; the
+    settings are written when the first episode finishes. progress: a bar of episodes and successes."""
+    from tqdm import tqdm
+
     from priorvla_jax.sim.libero import env as env_lib
 
     out_dir = pathlib.Path(config.out_dir)
@@ -179,9 +185,14 @@ def evaluate(config: LiberoEvalConfig, log: Callable[[str], None] = print, *,
     if not pending:
         metadata = metadata if metadata is not None else _recorded_metadata(out_dir)
     elif infer is None:
-        client = sim_evaluate._connect(config)
+        client = sim_evaluate.connect(config.host, config.port, config.api_key, config.connect_timeout, log)
         metadata, infer = client.get_server_metadata(), client.infer
+    identity = sim_evaluate.policy_identity(metadata)
+    if pending:
+        check_policy(out_dir, identity)
     names = task_names(config.suite)
+    bar = tqdm(total=len(pending), desc=f"{config.suite} episodes", unit="ep", disable=not progress)
+    successes = 0
     try:
         for task_id in config.task_ids:
             todo = [key for key in pending if key[0] == names[task_id]]
@@ -195,13 +206,20 @@ def evaluate(config: LiberoEvalConfig, log: Callable[[str], None] = print, *,
                         config.video_size, None, env_lib.ACTION_DIM)
                     record["task_id"] = task_id
                     if video:
-                        write_video(out_dir / "videos" / f"task{task_id:02d}_trial{trial:02d}.mp4", frames)
+                        write_video(out_dir / "videos" / f"task{task_id:02d}_trial{trial:02d}.mp4", frames,
+                                    VIDEO_FPS)
+                    if bar.n == 0:
+                        record_settings(out_dir, config.settings(), identity=identity)
                     append_record(out_dir, record)
                     records[(task, suite, trial)] = record
+                    successes += bool(record["success"])
+                    bar.update(1)
+                    bar.set_postfix(successes=f"{successes}/{bar.n}")
                     log(f"{suite} task {task_id} trial {trial}: success={record['success']} steps={record['steps']}")
             finally:
                 env.close()
     finally:
+        bar.close()
         if client is not None:
             client.close()
     return write_results(config, records, out_dir, metadata)

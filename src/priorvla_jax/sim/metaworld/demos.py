@@ -13,6 +13,7 @@ import json
 import pathlib
 import time
 
+from priorvla_jax.errors import SettingError
 from priorvla_jax.sim import demos as sim_demos
 
 FPS = 80  # Meta-World's control rate (5 substeps of 2.5 ms)
@@ -85,14 +86,14 @@ def generate(
     for t in tasks:
         tasks_lib.check_task(t)
     if len(set(tasks)) != len(tasks):
-        raise ValueError(f"tasks must be distinct, got {tasks}")
+        raise SettingError(f"tasks must be distinct, got {tasks}")
     if num_episodes < 1 or workers < 1:
-        raise ValueError(f"num_episodes and workers must be positive, got {num_episodes} and {workers}")
+        raise SettingError(f"num_episodes and workers must be positive, got {num_episodes} and {workers}")
     out = pathlib.Path(root)
     max_steps = max_steps or env_lib.MAX_STEPS
     max_attempts = max_attempts or 2 * num_episodes
     if not modes or len(set(modes)) != len(modes) or not set(modes) <= {"easy", "hard"}:
-        raise ValueError(f"modes must be distinct names from ('easy', 'hard'), got {modes}")
+        raise SettingError(f"modes must be distinct names from ('easy', 'hard'), got {modes}")
     cells = [(t, m) for t in tasks for m in modes]
     configs = {(t, m): env_lib.MetaWorldConfig(task=t, cameras=tuple(cameras), height=height, width=width,
                                                scene=scenes.SceneConfig(mode=m, pool=pool), max_steps=max_steps)

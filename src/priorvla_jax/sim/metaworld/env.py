@@ -20,6 +20,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from priorvla_jax.errors import SettingError
 from priorvla_jax.sim.env import StepResult, check_seed  # the ALOHA env's step result and seed check
 from priorvla_jax.sim.metaworld import scenes, tasks
 
@@ -30,6 +31,7 @@ CAMERAS = {"corner": "corner", "corner2": "corner2", "corner3": "corner3", "topv
 _UPSIDE_DOWN = {"corner", "corner2", "corner3"}
 STATE_DIM = 4
 ACTION_DIM = 4
+CONTROL_HZ = 80  # one step = Meta-World's frame_skip of 5 MuJoCo steps of 2.5 ms
 # Episode cap: Meta-World's is 500 steps; its scripted policies succeed in 75 steps on average (at most
 # ~140), so 200 leaves a policy more than twice the expert's time at a third of a failure's cost.
 MAX_STEPS = 200
@@ -61,11 +63,11 @@ class MetaWorldConfig:
         tasks.check_task(self.task)
         unknown = [c for c in self.cameras if c not in CAMERAS]
         if unknown or len(set(self.cameras)) != len(self.cameras):
-            raise ValueError(f"MetaWorldConfig.cameras must be distinct names from {tuple(CAMERAS)}, got {self.cameras}")
+            raise SettingError(f"MetaWorldConfig.cameras must be distinct names from {tuple(CAMERAS)}, got {self.cameras}")
         if self.height < 8 or self.width < 8:
-            raise ValueError(f"MetaWorldConfig image size must be at least 8x8, got {self.height}x{self.width}")
+            raise SettingError(f"MetaWorldConfig image size must be at least 8x8, got {self.height}x{self.width}")
         if not 1 <= self.max_steps <= 500:
-            raise ValueError(f"MetaWorldConfig.max_steps must be in 1..500 (Meta-World's cap), got {self.max_steps}")
+            raise SettingError(f"MetaWorldConfig.max_steps must be in 1..500 (Meta-World's cap), got {self.max_steps}")
 
     @property
     def task_prompt(self) -> str:

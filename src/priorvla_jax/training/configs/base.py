@@ -11,7 +11,7 @@ from typing import Literal
 
 from priorvla_jax import paths
 from priorvla_jax.data.data_config import DataConfig, LoaderConfig
-from priorvla_jax.errors import UserError, unknown_name_message
+from priorvla_jax.errors import SettingError, UserError, unknown_name_message
 from priorvla_jax.models import model_configs, specs, variants
 from priorvla_jax.models.pi05 import Pi05Config
 from priorvla_jax.models.priorvla import PriorVLAConfig
@@ -170,7 +170,7 @@ def capped_queries(spec, n: int):
 def variant_of(name: str, family_suffix: str) -> str:
     """The variant a config name starts with: `priorvla_no_sq_tiny` -> `priorvla_no_sq` (suffix `_tiny`)."""
     if not name.endswith(family_suffix):
-        raise ValueError(f"config name {name!r} does not end with {family_suffix!r}")
+        raise SettingError(f"config name {name!r} does not end with {family_suffix!r}")
     return name[: -len(family_suffix)]
 
 
