@@ -20,14 +20,7 @@ Train on it with e.g. `python train.py priorvla_libero_object --data.dataset.roo
 from __future__ import annotations
 
 if __name__ == "__main__":
-    import sys
-
-    import tyro
-
-    from priorvla_jax.errors import reported_as_message
+    from priorvla_jax.errors import run_cli
     from priorvla_jax.sim.libero import demos
 
-    debug = "--debug" in sys.argv[1:]
-    args = [a for a in sys.argv[1:] if a != "--debug"]
-    with reported_as_message(debug=debug, prog="libero_demos.py"):
-        tyro.cli(demos.generate, args=args)
+    run_cli(demos.generate, prog="libero_demos.py")

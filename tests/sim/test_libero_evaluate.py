@@ -129,3 +129,19 @@ def test_a_folder_refuses_another_policys_episodes(stub, tmp_path):
                                         "priorvla_libero_object from /b"):
         ev.evaluate(config, log=lambda _: None)
     assert server.requests == []
+
+
+def test_a_lan_folder_evaluated_with_the_base_tasks_prompts_is_not_resumed(tmp_path):
+    """Before _lan / _task variants sent their BDDL's instruction they sent the base task's: a folder made
+    then (its settings without "prompts") is refused, so no folder mixes the two prompts."""
+    from priorvla_jax.errors import UserError
+
+    config = ev.LiberoEvalConfig(suite="libero_object_lan", tasks=(0,), num_trials=2, out_dir=str(tmp_path),
+                                 resolution=RES, antialias=False, connect_timeout=1.0)
+    old = {k: v for k, v in config.settings().items() if k != "prompts"}
+    (tmp_path / "settings.json").write_text(json.dumps(old))
+    (tmp_path / "episodes.jsonl").write_text(json.dumps(
+        {"task": ev.task_names("libero_object_lan")[0], "mode": "libero_object_lan", "seed": 0, "success": False,
+         "steps": 1, "max_reward": 0, "queries": 1, "wall_s": 0.0, "task_id": 0}) + "\n")
+    with pytest.raises(UserError, match="other settings .prompts: None; asked for prompts: 'bddl'"):
+        ev.evaluate(config, log=lambda _: None)

@@ -112,10 +112,13 @@ class LiberoEvalConfig:
 
     def settings(self) -> dict[str, Any]:
         """What defines an episode's outcome besides the policy; must match on resume."""
+        # A _lan / _task variant's prompts are its BDDL's instruction (suites.task_prompt); folders evaluated
+        # before that sent the base task's and must not be resumed with the new ones.
+        source = {"prompts": "bddl"} if suites.variant(self.suite) in suites.PROMPT_FROM_BDDL else {}
         return {"benchmark": "libero", "suite": self.suite, "replan_steps": self.replan_steps,
                 "resolution": self.resolution, "image_size": self.image_size, "antialias": self.antialias,
                 "num_steps_wait": self.num_steps_wait, "max_steps": self.max_steps or suites.max_steps(self.suite),
-                "seed": self.seed, "prompt": self.prompt}
+                "seed": self.seed, "prompt": self.prompt, **source}
 
 
 def task_names(suite: str) -> list[str]:
