@@ -108,6 +108,8 @@ def test_grid_end_to_end_and_resume(tmp_path):
 
     with pytest.raises(ValueError, match=r"other settings .*\['steps'\] differ"):
         bm.run(dataclasses.replace(bench, steps=(3,)))
+    # Videos do not change a cell's numbers: turning them on for the cells still to run is not refused.
+    bm.check_settings(dataclasses.replace(bench, save_videos=not bench.save_videos))
 
 
 def test_grid_guards():
