@@ -7,8 +7,10 @@ Pipeline per request: validation (`serving/requests.py`: a map, finite numbers, 
 transforms (docs/data.md, "Transforms") -> the jitted sampler (compiled and warmed up at construction) -> the output
 transforms -> a finiteness check (a non-finite result is an error, never a reply).
 
-Checkpoint directory: `<dir>/params/` (Orbax `{"params": tree}`, openpi's layout; loaded in bfloat16 by
-default) and `<dir>/assets/<asset_id>/norm_stats.json` (asset_id: the config's, else the policy's default).
+Checkpoint directory: `<dir>/params/` (Orbax `{"params": tree}`, openpi's layout; `from_checkpoint` loads it in
+bfloat16 by default, serve_policy.py in the checkpoint's own dtype), `<dir>/assets/<asset_id>/norm_stats.json`
+(asset_id: the config's, else the policy's default) and an optional `made.json` (training/made.py: its
+evaluation settings go into the metadata frame).
 
 Randomness: each request's initial noise is `requests.noise_for_seed(seed)`, a pure function of one integer. The
 seed is the request's optional `noise_seed` field when given, else the next draw of the policy's own seeded
