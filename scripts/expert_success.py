@@ -33,8 +33,9 @@ def main(
         window_noise: the noise (rad) in the tasks' free-motion windows (experts.NOISE_WINDOWS).
         max_steps: episode length (default: the env's, 400).
     """
-    from priorvla_jax.sim import env as env_lib
-    from priorvla_jax.sim import experts, scenes, stats
+    from priorvla_jax.sim import stats
+    from priorvla_jax.sim.aloha import env as env_lib
+    from priorvla_jax.sim.aloha import experts, scenes
 
     for task in tasks:
         for mode in modes:

@@ -1,5 +1,5 @@
 """Scripted-expert demos for gym-aloha's TransferCube / Insertion as one LeRobot v3.0 dataset
-(`priorvla_jax.sim.demos.generate`; its arguments are the flags): successful episodes only, resumable
+(`priorvla_jax.sim.aloha.demos.generate`; its arguments are the flags): successful episodes only, resumable
 through `<root>.staging/`.
 
     python scripts/generate_demos.py --root data/aloha_sim_hard_train --tasks transfer_cube insertion \
@@ -10,6 +10,6 @@ from __future__ import annotations
 
 if __name__ == "__main__":
     from priorvla_jax.errors import run_cli
-    from priorvla_jax.sim import demos
+    from priorvla_jax.sim.aloha import demos
 
     run_cli(demos.generate, prog="generate_demos.py")

@@ -49,14 +49,15 @@ def continued_file(exp: pathlib.Path) -> pathlib.Path:
 def data_record(root: pathlib.Path, info: dict, image_size: tuple[int, int]) -> dict:
     """made.json's data: the demos' settings and seeds, or for a takeover dataset its settings and per task
     and switch step how many takeovers were kept."""
-    from priorvla_jax.sim import demos, scenes, takeover_demos
+    from priorvla_jax.sim import demo_writer
+    from priorvla_jax.sim.aloha import scenes, takeover_demos
 
-    settings = json.loads((demos.staging_dir(root) / "settings.json").read_text())
+    settings = json.loads((demo_writer.staging_dir(root) / "settings.json").read_text())
     out = {"root": str(root), "episodes": info["total_episodes"], "frames": info["total_frames"],
            "image_size": list(image_size)}
-    if "checkpoint" in settings:  # sim/takeover_demos.py
+    if "checkpoint" in settings:  # sim/aloha/takeover_demos.py
         return {**out, "takeover": settings, "takeovers_kept": takeover_demos.kept_summary(root)}
-    seeds = {task: demos.staged_seeds(root, task) for task in scenes.BASE_TASKS}
+    seeds = {task: demo_writer.staged_seeds(root, task) for task in scenes.BASE_TASKS}
     return {**out, "mode": "hard", "pool": "train", "seeds_tried": {t: [s[0], s[-1]] for t, s in seeds.items() if s},
             "episode_steps": settings["max_steps"], "noise": settings["noise"],
             "window_noise": settings.get("window_noise", 0.0),
@@ -70,7 +71,7 @@ def initial_params(config, exp: pathlib.Path, vision: VisionStageConfig, workers
     import jax
 
     from priorvla_jax.models import params_io
-    from priorvla_jax.sim import object_views, scenes
+    from priorvla_jax.sim.aloha import object_views, scenes
     from priorvla_jax.training import vision_stage
 
     cache = vision_dir(exp)
@@ -155,7 +156,7 @@ def main(
     """
     from priorvla_jax.data.compute_norm_stats import compute_norm_stats
     from priorvla_jax.data.lerobot_source import DatasetSpec
-    from priorvla_jax.sim import demos, scenes
+    from priorvla_jax.sim.aloha import demos, scenes
     from priorvla_jax.training import config as config_lib
     from priorvla_jax.training.checkpoints import experiment_dir, saved_steps
     from priorvla_jax.training.trainer import train

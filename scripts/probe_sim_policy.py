@@ -31,8 +31,8 @@ import json
 import numpy as np
 
 from priorvla_jax.serving.client import WebsocketClient
-from priorvla_jax.sim import env as env_lib
-from priorvla_jax.sim import experts, scenes
+from priorvla_jax.sim.aloha import env as env_lib
+from priorvla_jax.sim.aloha import experts, scenes
 
 
 @dataclasses.dataclass(frozen=True)

@@ -10,7 +10,7 @@ the CPU, no downloads, and say how well it does.
 3. closed-loop evaluation on new seeds: 10 Easy and 10 Hard (held-out appearance pool) episodes, pooled over
    the five tasks, with videos; prints the success table with Wilson 95% intervals and where the videos are.
 
-It is the benchmark grid's runner (sim/benchmark.py) on one cell; `--config-name pi05_full_mw` runs the full
+It is the grid's runner (src/priorvla_jax/grid.py) on one cell; `--config-name pi05_full_mw` runs the full
 fine-tuning baseline the same way, on the same demos, steps and seeds.
 
     python scripts/quickstart.py [--config-name priorvla_mw] [--demos-per-task 5] [--steps 600]
@@ -29,7 +29,7 @@ STEPS = 600
 
 def bench_config(config_name: str, demos_per_task: int, steps: int, episodes: int, out_dir: str,
                  save_videos: bool = True, dataset_root: str | None = None, max_steps: int | None = None):
-    from priorvla_jax.sim.benchmark import BenchmarkConfig
+    from priorvla_jax.grid import GridConfig
     from priorvla_jax.training import config as config_lib
     from priorvla_jax.training.configs import metaworld as mw
     from priorvla_jax.training.configs.base import variant_of
@@ -41,7 +41,7 @@ def bench_config(config_name: str, demos_per_task: int, steps: int, episodes: in
         raise SettingError(f"--config-name {config_name!r} is not a Meta-World config: the main job adapts the "
                            f"Meta-World base with a <variant>_mw config (priorvla_mw, pi05_full_mw, ...)")
     variant = variant_of(config_name, "_mw")
-    return BenchmarkConfig(
+    return GridConfig(
         benchmark="metaworld", out_dir=f"{out_dir}/{config_name}", pool_dir=dataset_root or mw.MW_ADAPT_DATA,
         demos=(demos_per_task,), steps=(steps,), main_methods=(variant,), other_methods=(), other_demos=(),
         include_base=False, main_eval_episodes=episodes, other_eval_episodes=episodes, base_task_episodes=0,
@@ -65,7 +65,7 @@ def main(config_name: str = CONFIG, demos_per_task: int = 5, steps: int = STEPS,
         dataset_root: where the demos go (default data/metaworld_heldout_easy).
         max_steps: episode cap (default: the base's made.json, 200).
     """
-    from priorvla_jax.sim import benchmark as bm
+    from priorvla_jax import grid as bm
 
     bench = bench_config(config_name, demos_per_task, steps, episodes, out_dir, save_videos, dataset_root, max_steps)
     base = bench.base_path

@@ -64,7 +64,7 @@ ENTRY_POINTS: dict[str, str | None] = {
     "scripts/probe_sim_policy.py": None,
     "scripts/quickstart.py": None,
     "scripts/render_mask.py": None,
-    "scripts/sim_benchmark.py": None,
+    "scripts/grid.py": None,
     "scripts/tiny_checkpoint.py": None,
     "scripts/upsample_run.py": None,
 }

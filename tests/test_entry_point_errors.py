@@ -40,7 +40,7 @@ def test_quickstart_with_a_config_of_another_benchmark(monkeypatch, capsys):
 
 
 def test_quickstart_rerun_with_other_steps_or_demos(monkeypatch, capsys, tmp_path):
-    from priorvla_jax.sim import benchmark as bm
+    from priorvla_jax import grid as bm
     from scripts import quickstart
 
     out = tmp_path / "runs"

@@ -84,8 +84,8 @@ def stub():
 
 @pytest.fixture(scope="session")
 def make_env():
-    from priorvla_jax.sim import env as env_lib
-    from priorvla_jax.sim import scenes
+    from priorvla_jax.sim.aloha import env as env_lib
+    from priorvla_jax.sim.aloha import scenes
 
     envs = []
 
@@ -130,5 +130,5 @@ def _assert_dataset_holds(root, staged, cameras, repo_id="priorvla/aloha_sim"):
 @pytest.fixture
 def assert_dataset_holds():
     """assert_dataset_holds(root, staged, cameras, repo_id): the dataset written from the staged episodes
-    (sim/demos.py's npz files) holds exactly their frames, in order, as LeRobot reads them back."""
+    (sim/demo_writer.py's npz files) holds exactly their frames, in order, as LeRobot reads them back."""
     return _assert_dataset_holds

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from priorvla_jax.errors import UserError
-from priorvla_jax.sim import episode_log
+from priorvla_jax.sim import episode_log, rollout
 from priorvla_jax.sim import evaluate as ev
 
 SIZE = 32
@@ -76,7 +76,7 @@ def test_a_first_attempt_that_logged_nothing_binds_nothing(stub, tmp_path):
     """The server fails the first request: no episode is logged, so no settings are; a rerun with other
     settings then runs (the old client wrote settings.json first and refused it)."""
     failing = stub(lambda i, r: "the server broke")
-    with pytest.raises(ev.EvaluationError, match="the server broke"):
+    with pytest.raises(rollout.EvaluationError, match="the server broke"):
         ev.evaluate(aloha(failing, tmp_path), log=lambda _: None)
     assert not (tmp_path / episode_log.SETTINGS_FILE).exists()
     working = stub(zeros14)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from priorvla_jax.errors import UserError
-from priorvla_jax.sim import demos as sim_demos
+from priorvla_jax.sim import demo_writer
 from priorvla_jax.sim.libero import demos, experts, suites
 from priorvla_jax.sim.libero import env as env_lib
 
@@ -33,7 +33,7 @@ def dataset(tmp_path_factory):
 def test_dataset_holds_the_staged_episode_in_openpis_layout(dataset):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    staged = sim_demos.stage_path(sim_demos.staging_dir(dataset), demos.stage_name(SUITE, TASK), 0)
+    staged = demo_writer.stage_path(demo_writer.staging_dir(dataset), demos.stage_name(SUITE, TASK), 0)
     with np.load(staged) as z:
         want = {k: z[k] for k in z.files}
     assert bool(want["success"]) and want["actions"].shape[1] == 7 and want["states"].shape[1] == 8
@@ -54,7 +54,7 @@ def test_dataset_holds_the_staged_episode_in_openpis_layout(dataset):
     closed = np.flatnonzero(gripper > 0)
     assert gripper[0] < 0 and len(closed) > 10 and gripper[closed[-1] + 1:].max(initial=-1) < 0
     # From fresh placement 0, recorded as such.
-    settings = json.loads((sim_demos.staging_dir(dataset) / sim_demos.SETTINGS).read_text())
+    settings = json.loads((demo_writer.staging_dir(dataset) / demo_writer.SETTINGS).read_text())
     assert {k: settings[k] for k in ("init_states", "start_trial", "placement_seeds", "resolution", "image_size")} == {
         "init_states": "fresh", "start_trial": 0, "placement_seeds": env_lib.PLACEMENT_SEEDS, "resolution": RES,
         "image_size": SIZE}
@@ -72,12 +72,12 @@ def test_the_libero_training_config_reads_it(dataset, tmp_path):
     data = dataclasses.replace(config.data, dataset=dataclasses.replace(config.data.dataset, root=str(dataset)),
                                tokenizer_path=str(TINY_TOKENIZER_PATH))
     stats = compute_stats(data, progress=False)
-    states = np.load(sim_demos.stage_path(sim_demos.staging_dir(dataset), demos.stage_name(SUITE, TASK), 0))["states"]
+    states = np.load(demo_writer.stage_path(demo_writer.staging_dir(dataset), demos.stage_name(SUITE, TASK), 0))["states"]
     np.testing.assert_allclose(stats["state"].mean, states.mean(0), rtol=1e-4, atol=1e-5)
     batch = BatchBuilder(data, stats).build([0, 7])
     assert batch["state"].shape[0] == 2 and batch["actions"].shape[:2] == (2, data.action_horizon)
     # image -> the base camera, wrist_image -> the left wrist (resized with padding to 224), no right wrist.
-    with np.load(sim_demos.stage_path(sim_demos.staging_dir(dataset), demos.stage_name(SUITE, TASK), 0)) as z:
+    with np.load(demo_writer.stage_path(demo_writer.staging_dir(dataset), demos.stage_name(SUITE, TASK), 0)) as z:
         for camera, key in (("base_0_rgb", "image"), ("left_wrist_0_rgb", "wrist_image")):
             want = resize_with_pad(z[f"image_{key}"][7].transpose(1, 2, 0), 224, 224)
             np.testing.assert_array_equal(batch["images"][camera][1], want, err_msg=camera)
@@ -145,7 +145,7 @@ def test_benchmark_states_are_refused_unless_asked_for(stub_sim, tmp_path):
     root = tmp_path / "ds"
     with pytest.raises(UserError, match=r"--init-states benchmark: initial states 10..13 .*--allow-eval-states"):
         demos.generate(root, suite=SUITE, tasks=(TASK,), num_episodes=2, init_states="benchmark", start_trial=10)
-    assert not made and not sim_demos.staging_dir(root).exists()  # refused before anything ran or was written
+    assert not made and not demo_writer.staging_dir(root).exists()  # refused before anything ran or was written
     with pytest.raises(UserError, match="--start-trial 50 leaves no benchmark initial state"):
         demos.generate(root, suite=SUITE, tasks=(TASK,), init_states="benchmark", start_trial=50,
                        allow_eval_states=True)
@@ -153,7 +153,7 @@ def test_benchmark_states_are_refused_unless_asked_for(stub_sim, tmp_path):
         demos.generate(root, suite=SUITE, tasks=(TASK,), num_episodes=2, init_states="benchmark", start_trial=48,
                        allow_eval_states=True)
     assert tried == [(TASK, 48), (TASK, 49)] and made[0].init_states == "benchmark"  # capped at state 49
-    settings = json.loads((sim_demos.staging_dir(root) / sim_demos.SETTINGS).read_text())
+    settings = json.loads((demo_writer.staging_dir(root) / demo_writer.SETTINGS).read_text())
     assert (settings["init_states"], settings["start_trial"], settings["placement_seeds"]) == ("benchmark", 48, None)
 
 
@@ -175,12 +175,12 @@ def test_a_staging_from_before_fresh_placements_is_refused(stub_sim, tmp_path):
     """A staging written before init_states was recorded holds benchmark-state episodes at their render size:
     today's defaults must not resume from it."""
     root = tmp_path / "ds"
-    staging = sim_demos.staging_dir(root)
+    staging = demo_writer.staging_dir(root)
     staging.mkdir()
     old = {"benchmark": "libero", "suite": SUITE, "tasks": [TASK], "num_episodes": 1, "start_trial": 0,
            "resolution": RES, "antialias": False, "max_steps": 280}  # the old writer's keys
-    (staging / sim_demos.SETTINGS).write_text(json.dumps(old))
-    with pytest.raises(sim_demos.StagingSettingsError,
+    (staging / demo_writer.SETTINGS).write_text(json.dumps(old))
+    with pytest.raises(demo_writer.StagingSettingsError,
                        match=r"image_size: 32, init_states: 'benchmark'.*asked for image_size: 24, init_states: 'fresh'"):
         demos.generate(root, suite=SUITE, tasks=(TASK,), num_episodes=1, resolution=RES, image_size=SIZE,
                        antialias=False)

@@ -96,7 +96,7 @@ def test_short_chunks_are_an_error_naming_the_episode(stub, tmp_path):
     config = ev.LiberoEvalConfig(suite="libero_object", tasks=(0,), num_trials=1, port=server.port,
                                  out_dir=str(tmp_path), resolution=32, antialias=False, num_steps_wait=0,
                                  connect_timeout=10.0)
-    with pytest.raises(ev.sim_evaluate.EvaluationError, match="seed 0.*fewer than execute_steps=5"):
+    with pytest.raises(ev.rollout.EvaluationError, match="seed 0.*fewer than execute_steps=5"):
         ev.evaluate(config, log=lambda _: None)
 
 

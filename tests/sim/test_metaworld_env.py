@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from priorvla_jax.sim import scenes as aloha_scenes
+from priorvla_jax.sim import appearance
 from priorvla_jax.sim.metaworld import env as env_lib
 from priorvla_jax.sim.metaworld import experts, scenes, tasks
 
@@ -199,7 +199,7 @@ def test_hard_scenes_draw_from_disjoint_pools():
     for attr in ("texture", "colour_set", "light"):
         assert not {getattr(s, attr) for s in train} & {getattr(s, attr) for s in evals}, attr
     assert not {d.shape for s in train for d in s.distractors} & {d.shape for s in evals for d in s.distractors}
-    assert {s.texture for s in train} <= set(aloha_scenes.TEXTURES["train"])
+    assert {s.texture for s in train} <= set(appearance.TEXTURES["train"])
     assert len({s.colour_set for s in train}) > 1 and all(1 <= len(s.distractors) <= 5 for s in train + evals)
     # A scene is a function of the seed.
     assert scenes.sample_scene(scenes.SceneConfig(mode="hard"), 5) == train[5]

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from priorvla_jax.sim import evaluate as ev
+from priorvla_jax.sim import rollout
 from priorvla_jax.sim.metaworld import env as env_lib
 from priorvla_jax.sim.metaworld import experts, scenes, tasks
 
@@ -98,7 +99,7 @@ def test_wrong_action_size_is_an_error_naming_the_episode(stub, tmp_path):
                            modes=("easy",), seeds=(1,), height=SIZE, width=SIZE, connect_timeout=10.0)
     try:
         ev.evaluate(config, log=lambda _: None)
-    except ev.EvaluationError as err:
+    except rollout.EvaluationError as err:
         assert "drawer-open/easy/seed 1" in str(err) and "[H, 4]" in str(err)
     else:
         raise AssertionError("a 14-D reply on Meta-World must fail")

@@ -3,8 +3,8 @@ parallel split changes nothing."""
 
 import numpy as np
 
-from priorvla_jax.sim import env as env_lib
-from priorvla_jax.sim import object_views, scenes
+from priorvla_jax.sim.aloha import env as env_lib
+from priorvla_jax.sim.aloha import object_views, scenes
 
 
 def test_first_view_is_the_episode_scene_and_other_views_move_the_objects():

@@ -11,7 +11,7 @@ H = 50
 
 def _expert_episodes(make_env):
     """The scripted expert's episodes of SEEDS, as the probe (size 16, Hard) records them."""
-    from priorvla_jax.sim import experts
+    from priorvla_jax.sim.aloha import experts
 
     env = make_env(mode="hard", size=16)
     return [experts.run_expert(env, seed) for seed in SEEDS]

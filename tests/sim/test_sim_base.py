@@ -34,7 +34,7 @@ def test_made_json_is_the_recipe_of_the_registered_config():
     demos' episode length and resolution the sim configs assume."""
     import dataclasses
 
-    from priorvla_jax.sim import scenes
+    from priorvla_jax.sim.aloha import scenes
 
     made = json.loads((BASE / "made.json").read_text())
     config = config_lib.get_config("pi05_sim_base")
@@ -73,7 +73,7 @@ def base_policy():
 def test_base_predicts_the_experts_chunks_on_a_held_out_episode(base_policy, make_env, task):
     """On a Hard train-pool episode it never saw (seed 900), the base's chunks are far closer to the
     scripted expert's next H actions than holding the current joints still."""
-    from priorvla_jax.sim import experts
+    from priorvla_jax.sim.aloha import experts
 
     env = make_env(task=task, mode="hard", size=config_lib.SIM_DEMO_SIZE[0])
     ep = experts.run_expert(env, 900)
@@ -95,7 +95,7 @@ def test_base_looks_where_the_cube_is_at_the_first_step(base_policy, make_env):
     train-pool validation seeds (never demos), the base's actions 40-50 of its first chunk deviate from
     their mean over seeds the way the expert's plan does (Pearson correlation of the deviations; a blind
     policy, the same chunk for every seed but for sampling noise, scores ~0; the previous base -0.34)."""
-    from priorvla_jax.sim import experts
+    from priorvla_jax.sim.aloha import experts
 
     env = make_env(task="transfer_cube", mode="hard", size=config_lib.SIM_DEMO_SIZE[0])
     pred, expert = [], []

@@ -1,4 +1,4 @@
-"""sim.demos: the written dataset holds every staged frame (images, state, action, task) as LeRobot reads it
+"""sim/demo_writer.py and ALOHA's demos: the written dataset holds every staged frame (images, state, action, task) as LeRobot reads it
 back, for ALOHA's and other shapes; the project's data pipeline loads it; reruns do no work."""
 
 import json
@@ -7,7 +7,8 @@ import shutil
 import numpy as np
 import pytest
 
-from priorvla_jax.sim import demos
+from priorvla_jax.sim import demo_writer
+from priorvla_jax.sim.aloha import demos
 
 TASKS = ("transfer_cube", "insertion")
 CAMERAS = ("cam_high", "cam_left_wrist", "cam_right_wrist")
@@ -17,7 +18,7 @@ HEIGHT, WIDTH = 24, 32  # not square: a height/width swap anywhere shows
 def _files(root):
     """{relative path: (size, mtime)} of every file under root and its staging folder."""
     out = {}
-    for top in (root, demos.staging_dir(root)):
+    for top in (root, demo_writer.staging_dir(root)):
         out |= {str(p.relative_to(top.parent)): (p.stat().st_size, p.stat().st_mtime_ns)
                 for p in top.rglob("*") if p.is_file()}
     return out
@@ -36,8 +37,8 @@ def demo_root(tmp_path_factory):
 
 
 def test_dataset_holds_every_staged_frame(demo_root, assert_dataset_holds):
-    staging = demos.staging_dir(demo_root)
-    staged = [demos.stage_path(staging, task, 0) for task in TASKS]
+    staging = demo_writer.staging_dir(demo_root)
+    staged = [demo_writer.stage_path(staging, task, 0) for task in TASKS]
     for path in staged:
         with np.load(path) as z:
             assert bool(z["success"]) and z["image_cam_high"].shape == (400, 3, HEIGHT, WIDTH), path
@@ -59,7 +60,7 @@ def test_writer_keeps_any_state_action_and_camera(tmp_path, assert_dataset_holds
     different lengths, 80 Hz) are written as they are and read back frame for frame."""
     staged = [_stage_synthetic(tmp_path / "a.npz", "push the puck", 5, 8, 4, ("corner",), 6, 10, seed=0),
               _stage_synthetic(tmp_path / "b.npz", "open the drawer", 7, 8, 4, ("corner",), 6, 10, seed=1)]
-    demos.write_dataset(tmp_path / "ds", staged, ("corner",), "priorvla/metaworld_test", fps=80)
+    demo_writer.write_dataset(tmp_path / "ds", staged, ("corner",), "priorvla/metaworld_test", fps=80)
     assert_dataset_holds(tmp_path / "ds", staged, ("corner",), "priorvla/metaworld_test")
     assert json.loads((tmp_path / "ds" / "meta" / "info.json").read_text())["fps"] == 80
 
@@ -68,16 +69,16 @@ def test_writer_refuses_episodes_it_cannot_write(tmp_path):
     a = _stage_synthetic(tmp_path / "a.npz", "p", 3, 8, 4, ("corner",), 6, 10, seed=0)
     other_action = _stage_synthetic(tmp_path / "b.npz", "p", 3, 8, 5, ("corner",), 6, 10, seed=1)
     with pytest.raises(ValueError, match=r"b.npz has the features .* expected the first episode's"):
-        demos.write_dataset(tmp_path / "one", [a, other_action], ("corner",), "x/y")
+        demo_writer.write_dataset(tmp_path / "one", [a, other_action], ("corner",), "x/y", fps=50)
     with pytest.raises(ValueError, match=r"lacks \['image_side'\]"):
-        demos.write_dataset(tmp_path / "two", [a], ("side",), "x/y")
+        demo_writer.write_dataset(tmp_path / "two", [a], ("side",), "x/y", fps=50)
     channel_last = tmp_path / "c.npz"
     np.savez(channel_last, states=np.zeros((3, 8), np.float32), actions=np.zeros((3, 4), np.float32), prompt="p",
              success=True, image_corner=np.zeros((3, 6, 10, 3), np.uint8))
     with pytest.raises(ValueError, match=r"expected image_corner uint8 \[3, 3, H, W\]"):
-        demos.write_dataset(tmp_path / "three", [channel_last], ("corner",), "x/y")
+        demo_writer.write_dataset(tmp_path / "three", [channel_last], ("corner",), "x/y", fps=50)
     with pytest.raises(ValueError, match="no staged episodes"):
-        demos.write_dataset(tmp_path / "four", [], ("corner",), "x/y")
+        demo_writer.write_dataset(tmp_path / "four", [], ("corner",), "x/y", fps=50)
 
 
 def test_dataset_loads_through_data_pipeline(demo_root, tmp_path):
@@ -114,8 +115,8 @@ def test_dataset_metadata_and_resume(demo_root, tmp_path, capsys):
     # part of it, meta/info.json included, in the staging folder's partial/): the rerun rebuilds it from the
     # staged episodes, simulating nothing, and the root appears only once whole.
     root = tmp_path / "aloha_both"
-    shutil.copytree(demos.staging_dir(demo_root), demos.staging_dir(root))
-    partial = demos.staging_dir(root) / demos.PARTIAL
+    shutil.copytree(demo_writer.staging_dir(demo_root), demo_writer.staging_dir(root))
+    partial = demo_writer.staging_dir(root) / demo_writer.PARTIAL
     shutil.copytree(demo_root / "meta", partial / "meta")
     (partial / "data" / "chunk-000").mkdir(parents=True)
     (partial / "data" / "chunk-000" / "file-000.parquet").write_bytes(b"truncated")
@@ -144,8 +145,8 @@ def test_worker_processes_keep_the_same_seeds_and_episodes(tmp_path):
         with pytest.raises(RuntimeError, match="no successful transfer_cube episode in seeds 0..2"):
             demos.generate(tmp_path / name, max_attempts=3, workers=workers, **kw)
     for seed in range(3):
-        a = np.load(demos.stage_path(demos.staging_dir(tmp_path / "one"), "transfer_cube", seed))
-        b = np.load(demos.stage_path(demos.staging_dir(tmp_path / "two"), "transfer_cube", seed))
+        a = np.load(demo_writer.stage_path(demo_writer.staging_dir(tmp_path / "one"), "transfer_cube", seed))
+        b = np.load(demo_writer.stage_path(demo_writer.staging_dir(tmp_path / "two"), "transfer_cube", seed))
         np.testing.assert_array_equal(a["states"], b["states"])
         np.testing.assert_array_equal(a["actions"], b["actions"])
     with pytest.raises(ValueError, match="workers must be at least 1"):
@@ -157,7 +158,7 @@ def _finished_dataset(tmp_path):
     root = tmp_path / "done"
     (root / "meta").mkdir(parents=True)
     (root / "meta" / "info.json").write_text("{}")
-    staging = demos.staging_dir(root)
+    staging = demo_writer.staging_dir(root)
     staging.mkdir()
     return root, staging
 
@@ -181,7 +182,7 @@ def test_a_finished_dataset_made_with_other_settings_is_not_reused(tmp_path, cap
 def test_hard_demos_from_an_older_scene_revision_are_not_reused(tmp_path, capsys):
     """Hard demos staged before the scene revision was recorded (revision 1: the table 15 mm too high) or
     with another revision raise, naming the revisions; current ones are reused."""
-    from priorvla_jax.sim import scenes
+    from priorvla_jax.sim.aloha import scenes
 
     root, staging = _finished_dataset(tmp_path)
     current = {"tasks": ["transfer_cube"], "mode": "hard", "pool": "train", "height": 32, "width": 32,
@@ -214,7 +215,7 @@ def test_a_users_folder_is_refused_and_survives_byte_for_byte(demo_root, tmp_pat
     from priorvla_jax.errors import UserError
 
     root = tmp_path / "mine"
-    user = root if where == "root" else demos.staging_dir(root)
+    user = root if where == "root" else demo_writer.staging_dir(root)
     (user / "notes").mkdir(parents=True)
     (user / "notes" / "experiment.txt").write_text("a user's notes")
     (user / "weights.bin").write_bytes(bytes(range(256)))
@@ -225,9 +226,9 @@ def test_a_users_folder_is_refused_and_survives_byte_for_byte(demo_root, tmp_pat
     assert isinstance(err.value, FileExistsError) and "\n" not in str(err.value)
     assert _tree_bytes(tmp_path) == before
     # The writer itself refuses it too (a caller that skips open_staging), even with staged episodes.
-    staged = [demos.stage_path(demos.staging_dir(demo_root), "transfer_cube", 0)]
+    staged = [demo_writer.stage_path(demo_writer.staging_dir(demo_root), "transfer_cube", 0)]
     with pytest.raises(UserError, match="exists"):
-        demos.write_dataset(root, staged, CAMERAS, "x/y")
+        demo_writer.write_dataset(root, staged, CAMERAS, "x/y", fps=50)
     assert _tree_bytes(tmp_path) == before
 
 
@@ -235,5 +236,5 @@ def test_an_empty_root_folder_is_used(demo_root, tmp_path):
     """An empty folder the user made for the dataset is no one's data: the dataset is written there."""
     root = tmp_path / "empty"
     root.mkdir()
-    demos.write_dataset(root, [demos.stage_path(demos.staging_dir(demo_root), "transfer_cube", 0)], CAMERAS, "x/y")
-    assert demos.is_complete(root) and json.loads((root / "meta" / "info.json").read_text())["total_episodes"] == 1
+    demo_writer.write_dataset(root, [demo_writer.stage_path(demo_writer.staging_dir(demo_root), "transfer_cube", 0)], CAMERAS, "x/y", fps=50)
+    assert demo_writer.is_complete(root) and json.loads((root / "meta" / "info.json").read_text())["total_episodes"] == 1

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from priorvla_jax.sim import env as env_lib
-from priorvla_jax.sim import scenes
+from priorvla_jax.sim.aloha import env as env_lib
+from priorvla_jax.sim.aloha import scenes
 
 
 @pytest.mark.parametrize("mode", ["easy", "hard"])
@@ -157,7 +157,7 @@ def test_render_view_is_the_policy_camera_at_another_size(make_env):
 def test_finger_points_mirror_at_start_and_carry_the_grasped_cube(make_env):
     """The start pose is mirror-symmetric in x, and while the right gripper holds the lifted cube (reward 2),
     its finger point moves with the cube as one rigid body."""
-    from priorvla_jax.sim import experts
+    from priorvla_jax.sim.aloha import experts
 
     env = make_env(cameras=())
     env.reset(0)

@@ -10,8 +10,9 @@ import numpy as np
 from PIL import Image
 import pytest
 
-from priorvla_jax.sim import episode_log, experts, scenes, stats
+from priorvla_jax.sim import episode_log, rollout, stats
 from priorvla_jax.sim import evaluate as ev
+from priorvla_jax.sim.aloha import experts, scenes
 
 H = 10  # chunk length the stub returns
 SIZE = 64
@@ -161,7 +162,7 @@ def test_text_frame_names_the_episode(stub, tmp_path):
     server = stub(lambda i, request: "Traceback: boom" if i == 2 else zeros(i, request))
     config = config_for(server, tmp_path, tasks=("insertion",), modes=("easy",), seeds=(7,), execute_steps=2,
                         max_steps=20, cameras=("cam_high",))
-    with pytest.raises(ev.EvaluationError, match=r"(?s)insertion/easy/seed 7: query 3 failed.*Traceback: boom"):
+    with pytest.raises(rollout.EvaluationError, match=r"(?s)insertion/easy/seed 7: query 3 failed.*Traceback: boom"):
         ev.evaluate(config, log=lambda _: None)
     assert not (tmp_path / episode_log.EPISODES_FILE).exists()  # the failed episode is not recorded as finished
 
@@ -170,7 +171,7 @@ def test_short_chunk_is_an_error(stub, tmp_path):
     server = stub(lambda i, request: np.zeros((2, 14), np.float32))
     config = config_for(server, tmp_path, tasks=("transfer_cube",), modes=("easy",), seeds=(0,), execute_steps=5,
                         max_steps=10, cameras=("cam_high",))
-    with pytest.raises(ev.EvaluationError, match=r"transfer_cube/easy/seed 0: .*2 actions per chunk.*execute_steps=5"):
+    with pytest.raises(rollout.EvaluationError, match=r"transfer_cube/easy/seed 0: .*2 actions per chunk.*execute_steps=5"):
         ev.evaluate(config, log=lambda _: None)
 
 
@@ -236,7 +237,7 @@ class _RecordingEnv:
     def step(self, action):
         self.executed.append(np.asarray(action))
         self.t += 1
-        from priorvla_jax.sim.env import StepResult
+        from priorvla_jax.sim.episode import StepResult
 
         return StepResult({"t": self.t}, 0, False, self.t >= self.max_steps)
 
@@ -254,7 +255,7 @@ def test_temporal_ensemble_averages_the_chunks_covering_each_step(k, m):
         queries.append(obs["t"])
         return {"actions": np.repeat((100.0 * q + np.arange(horizon))[:, None], 14, 1)}
 
-    record, _ = ev.run_episode(env, infer, "transfer_cube", "easy", 0, k, temporal_ensemble=m)
+    record, _ = rollout.run_episode(env, infer, "transfer_cube", "easy", 0, k, temporal_ensemble=m)
     assert queries == list(range(0, steps, k)) and record["queries"] == len(queries)
     for s, action in enumerate(env.executed):
         covering = [q for q in range(len(queries)) if 0 <= s - q * k < horizon]
@@ -263,7 +264,7 @@ def test_temporal_ensemble_averages_the_chunks_covering_each_step(k, m):
         np.testing.assert_allclose(action, want, rtol=1e-12, err_msg=f"step {s}")
     # Without it, each chunk's own first k actions run.
     queries.clear()
-    ev.run_episode(env, infer, "transfer_cube", "easy", 0, k)
+    rollout.run_episode(env, infer, "transfer_cube", "easy", 0, k)
     want = [100 * q + j for q in range(len(queries)) for j in range(k)][:steps]
     np.testing.assert_array_equal([a[0] for a in env.executed], want)
 

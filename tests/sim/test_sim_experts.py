@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from priorvla_jax.sim import experts
+from priorvla_jax.sim.aloha import experts
 
 
 def test_hard_changes_pixels(make_env):
@@ -44,7 +44,7 @@ def test_insertion_expert_succeeds(make_env, mode):
 _FRESH_PLANS = """
 import sys
 import numpy as np
-from priorvla_jax.sim import env as env_lib, experts, scenes
+from priorvla_jax.sim.aloha import env as env_lib, experts, scenes
 plans = {}
 for task in ("transfer_cube", "insertion"):
     env = env_lib.AlohaSimEnv(env_lib.SimConfig(task=task, cameras=(), scene=scenes.SceneConfig(mode="hard")))
@@ -78,7 +78,7 @@ def test_expert_plan_is_the_same_in_a_fresh_process(make_env, tmp_path):
 def test_expert_starts_at_the_env_start_pose_without_a_jump(make_env):
     """The recorded joints begin at START_ARM_POSE and move at most ~1 degree per step in the first 20
     steps (a mocap start off the grippers' pose jumped the shoulders by ~0.6 rad in 4 steps)."""
-    from priorvla_jax.sim import env as env_lib
+    from priorvla_jax.sim.aloha import env as env_lib
 
     start = env_lib.START_ARM_POSE
     start14 = np.concatenate([start[:6], [0.0], start[8:14], [0.0]])
@@ -191,7 +191,7 @@ def test_noisy_demo_executes_offset_commands_and_records_the_plan(make_env):
 def test_mirrored_transfer_is_a_new_task_its_expert_completes(make_env, mode):
     """The downstream task: the cube starts on the left half, the left arm picks it and the right arm ends
     holding it lifted (the mirrored ladder's top reward); its prompt is not a base prompt."""
-    from priorvla_jax.sim import env as env_lib
+    from priorvla_jax.sim.aloha import env as env_lib
 
     env = make_env(task="transfer_cube_mirrored", mode=mode, cameras=())
     for seed in (0, 1):

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from priorvla_jax.sim import env as env_lib
-from priorvla_jax.sim import experts, scenes, takeover, takeover_demos
+from priorvla_jax.sim.aloha import env as env_lib
+from priorvla_jax.sim.aloha import experts, scenes, takeover, takeover_demos
 
 
 def make_env(task, cameras=(), size=32):
@@ -331,9 +331,9 @@ def test_takeover_dataset_staging_contents_and_resume(tmp_path, monkeypatch, cap
         takeover_demos.generate(root, **{**kwargs, "switches": (100,)})
     # With a demos dataset: its staged successes come first (failures, staged without pixels, do not). The
     # demo here is another episode of the same shapes: the takeover's last 50 frames under another prompt.
-    from priorvla_jax.sim import demos
+    from priorvla_jax.sim import demo_writer
 
-    demo_staging = demos.staging_dir(tmp_path / "demos")
+    demo_staging = demo_writer.staging_dir(tmp_path / "demos")
     demo_staging.mkdir()
     with np.load(takeover_file) as z:
         np.savez(demo_staging / "transfer_cube_seed_0000000000.npz", states=z["states"][-50:],

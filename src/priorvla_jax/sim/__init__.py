@@ -1,4 +1,7 @@
-"""Simulated bimanual ALOHA (gym-aloha's TransferCube and Insertion) for demos and evaluation."""
+"""The simulated benchmarks: a benchmark-independent core (the evaluation registry `benchmarks`, the episode loop
+`rollout`, `evaluate`, `episode`, `appearance`, `demo_writer`, `episode_log`, `stats`, `media`) and one package
+per benchmark (`aloha`, `metaworld`, `libero`) that imports the core and never another benchmark; the core
+reaches a benchmark only through the registry."""
 
 import os
 

@@ -48,8 +48,8 @@ class Benchmark:
 
 
 def _aloha() -> Benchmark:
-    from priorvla_jax.sim import env as env_lib
-    from priorvla_jax.sim import scenes
+    from priorvla_jax.sim.aloha import env as env_lib
+    from priorvla_jax.sim.aloha import scenes
 
     def make_env(task, mode, pool, cameras, height, width, max_steps, prompt):
         return env_lib.AlohaSimEnv(env_lib.SimConfig(task=task, cameras=tuple(cameras), height=height, width=width,

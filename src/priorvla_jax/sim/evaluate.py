@@ -32,14 +32,13 @@ from collections.abc import Callable
 import dataclasses
 import json
 import pathlib
-import time
 from typing import Any
 
 import numpy as np
 
 from priorvla_jax.errors import SettingError, UserError
-from priorvla_jax.sim import benchmarks, scenes
-from priorvla_jax.sim.env import check_seed
+from priorvla_jax.sim import appearance, benchmarks
+from priorvla_jax.sim.episode import check_seed
 from priorvla_jax.sim.episode_log import (
     SETTINGS_FILE,
     append_record,
@@ -49,6 +48,7 @@ from priorvla_jax.sim.episode_log import (
     record_settings,
 )
 from priorvla_jax.sim.media import plot_success_rates, video_support, write_video
+from priorvla_jax.sim.rollout import episode_name, run_episode
 from priorvla_jax.sim.stats import summarize, summarize_groups
 
 MODES = ("easy", "hard")
@@ -56,10 +56,6 @@ RESULTS_FILE = "results.json"
 PLOT_FILE = "success_rates.png"
 # The settings a policy may recommend (made.json's "evaluation"); unset fields of EvalConfig take them.
 POLICY_SETTINGS = ("execute_steps", "temporal_ensemble", "max_steps", "height", "width", "cameras")
-
-
-class EvaluationError(RuntimeError):
-    """An episode could not be evaluated (server error frame, bad reply, lost connection)."""
 
 
 class ServerUnreachableError(UserError, ConnectionError):
@@ -117,7 +113,7 @@ class EvalConfig:
     height: int | None = None
     width: int | None = None
     cameras: tuple[str, ...] | None = None
-    hard_pool: scenes.Pool = "eval"
+    hard_pool: appearance.Pool = "eval"
     prompt: str | None = None
     save_videos: bool = False
     video_camera: str | None = None
@@ -211,87 +207,6 @@ class EvalConfig:
 
     def episodes(self) -> list[tuple[str, str, int]]:
         return [(t, m, int(s)) for t in self.tasks for m in self.modes for s in self.seeds]
-
-
-# --- one episode ---
-def episode_name(task: str, mode: str, seed: int) -> str:
-    return f"{task}/{mode}/seed {seed}"
-
-
-def check_actions(reply: Any, k: int, name: str, action_dim: int = 14) -> np.ndarray:
-    """The actions [H, action_dim] of a reply (H >= k), or an EvaluationError naming the episode."""
-    if not isinstance(reply, dict) or "actions" not in reply:
-        keys = sorted(reply) if isinstance(reply, dict) else type(reply).__name__
-        raise EvaluationError(f"episode {name}: reply has no 'actions' (got {keys})")
-    actions = np.asarray(reply["actions"])
-    if actions.ndim != 2 or actions.shape[1] != action_dim:
-        raise EvaluationError(f"episode {name}: expected actions [H, {action_dim}], got shape {actions.shape}")
-    if actions.shape[0] < k:
-        raise EvaluationError(f"episode {name}: the server returned {actions.shape[0]} actions per chunk, "
-                              f"fewer than execute_steps={k}")
-    actions = actions.astype(np.float64)
-    if not np.all(np.isfinite(actions)):
-        raise EvaluationError(f"episode {name}: the server returned non-finite actions")
-    return actions
-
-
-def _frame(env, obs: dict, camera: str, size: tuple[int, int] | None) -> np.ndarray:
-    if size is None:
-        return np.ascontiguousarray(obs["images"][camera].transpose(1, 2, 0))
-    return env.render_view(camera, *size)
-
-
-def ensembled(chunks: list[tuple[int, np.ndarray]], t: int, k: int, m: float) -> np.ndarray:
-    """Actions [k, 14] for steps t..t+k-1: per step, the mean of every chunk's prediction for it over the
-    chunks (query step, actions [H, 14]; oldest first) that cover it, the i-th oldest weighted exp(-m i)."""
-    out = []
-    for step in range(t, t + k):
-        preds = np.stack([a[step - t0] for t0, a in chunks if 0 <= step - t0 < len(a)])
-        w = np.exp(-m * np.arange(len(preds)))
-        out.append(np.einsum("c,ca->a", w, preds) / w.sum())
-    return np.stack(out)
-
-
-def to_execute(actions: np.ndarray, chunks: list[tuple[int, np.ndarray]], t: int, k: int,
-               temporal_ensemble: float | None) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
-    """The k actions [k, 14] to execute from step t after a query returned `actions` [H, 14], and the chunks
-    still covering a step to come (query step, actions; oldest first) with this one appended: the chunk's
-    own first k, or with temporal_ensemble m, ensembled(...) over the chunks that cover each step."""
-    if temporal_ensemble is None:
-        return actions[:k], chunks
-    chunks = [(q, a) for q, a in chunks if t - q < len(a)] + [(t, actions)]
-    return ensembled(chunks, t, k, temporal_ensemble), chunks
-
-
-def run_episode(env, infer: Callable[[dict], dict], task: str, mode: str, seed: int, k: int,
-                video_camera: str | None = None, video_size: tuple[int, int] | None = None,
-                temporal_ensemble: float | None = None, action_dim: int = 14) -> tuple[dict, list[np.ndarray]]:
-    """Runs one closed-loop episode: query, execute k actions (each chunk's own, or ensembled over the
-    chunks covering each step), repeat until success or the step cap. Returns the episode record and (if
-    video_camera) the frames [H, W, 3] of every step, at video_size (None: the policy's images).
-    env: any benchmark's env (reset(seed) -> request, step(action) -> StepResult, t, max_reward)."""
-    name = episode_name(task, mode, seed)
-    obs = env.reset(seed)
-    frames = [] if video_camera is None else [_frame(env, obs, video_camera, video_size)]
-    queries, t0 = 0, time.perf_counter()
-    chunks: list[tuple[int, np.ndarray]] = []  # (query step, actions), the ones still covering a step to come
-    while True:
-        try:
-            reply = infer(obs)
-        except Exception as err:  # ServerError (text frame), closed connection, ...
-            raise EvaluationError(f"episode {name}: query {queries + 1} failed: {err}") from err
-        queries += 1
-        actions, chunks = to_execute(check_actions(reply, k, name, action_dim), chunks, env.t, k, temporal_ensemble)
-        for action in actions:
-            result = env.step(action)
-            obs = result.observation
-            if video_camera is not None:
-                frames.append(_frame(env, obs, video_camera, video_size))
-            if result.done:
-                record = {"task": task, "mode": mode, "seed": seed, "success": bool(result.success),
-                          "steps": env.t, "max_reward": int(env.max_reward), "queries": queries,
-                          "wall_s": round(time.perf_counter() - t0, 3)}
-                return record, frames
 
 
 # --- the whole evaluation ---

@@ -5,8 +5,6 @@ from __future__ import annotations
 from collections.abc import Iterable
 import math
 
-from priorvla_jax.sim import env as env_lib
-
 Z_95 = 1.959963984540054  # standard normal quantile at 0.975
 
 
@@ -25,7 +23,7 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
 
 
 def summarize(records: Iterable[dict], tasks: Iterable[str], modes: Iterable[str],
-              max_reward: int = env_lib.MAX_REWARD) -> list[dict]:
+              max_reward: int) -> list[dict]:
     """Per task x mode (in the given order): n, successes, rate, Wilson low / high, and partial progress:
     reached[r] = episodes whose highest reward was at least r (the env's ladder, r = 1..max_reward: gym-aloha's
     1..4; Meta-World's success is its only rung)."""

@@ -23,7 +23,7 @@ from typing import Any
 from priorvla_jax.errors import UserError
 
 MADE_FILE = "made.json"
-# The demo writers' record of what a dataset holds: `<root>.staging/settings.json` (sim/demos.py).
+# The demo writers' record of what a dataset holds: `<root>.staging/settings.json` (sim/demo_writer.py).
 WRITER_SETTINGS = "settings.json"
 
 

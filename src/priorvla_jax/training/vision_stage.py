@@ -6,7 +6,7 @@ so the action loss is its only teacher of where the cube is. That signal is weak
 different episodes differ by a few hundredths of a radian, and after a few steps the joint state already
 tells where the arm is heading), and a base trained that way steers by the state and never localises the
 cube (docs/sim.md: a linear probe of its image tokens predicts the cube worse than the mean). Regressing
-the objects' xyz from labelled renders (`sim/object_views.py`) teaches the encoder that in minutes; pi0.5's
+the objects' xyz from labelled renders (`sim/aloha/object_views.py`) teaches the encoder that in minutes; pi0.5's
 training then starts with image tokens that carry the layout.
 
 Every camera's renders train the one SigLIP the policy applies to all of them, and z is a label: a base whose
@@ -52,7 +52,7 @@ class VisionStageConfig:
 
     Attributes:
         scenes_per_task: Hard train-pool scenes rendered per task (seeds SCENE_SEED0, SCENE_SEED0 + 1, ...).
-        views_per_scene: renders per scene, the objects moved between them (sim/object_views.py).
+        views_per_scene: renders per scene, the objects moved between them (sim/aloha/object_views.py).
         val_fraction: the last scenes of each task, held out to report the localisation error.
         cameras: the aloha cameras rendered; each render is a training row with the same labels.
         xy_cameras: the cameras whose rows count the objects' x and y; the others' count z (the table height).

@@ -16,7 +16,7 @@ Per task, episodes are trials start_trial, start_trial + 1, ...; only successful
              trained on the demos is not scored on its training scenes;
   benchmark  the task's benchmark initial state `trial`: the states evaluation runs (0-49, LIBERO has no
              others), refused unless `allow_eval_states`.
-Resumable through the other demos' staging (sim/demos.py: open_staging, stage_until): every finished
+Resumable through the other demos' staging (sim/demo_writer.py: open_staging, stage_until): every finished
 (task, trial) is staged under `<root>.staging/` and not simulated again; the dataset is written from the
 staged episodes at the end.
 """
@@ -31,7 +31,7 @@ from typing import Literal
 import numpy as np
 
 from priorvla_jax.errors import UserError
-from priorvla_jax.sim import demos as sim_demos
+from priorvla_jax.sim import demo_writer
 
 FPS = 20  # LIBERO's control rate (openpi's LeRobot conversion records 10; its stats do not depend on it)
 CAMERAS = ("image", "wrist_image")  # the dataset's image keys = the env's request cameras
@@ -60,10 +60,10 @@ def _features(states: np.ndarray, actions: np.ndarray, images: dict) -> dict:
 def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], repo_id: str, fps: int = FPS) -> None:
     """The LeRobot v3.0 dataset (lerobot's own writer) of the staged successful episodes, in order. Frame t
     holds the request seen before step t (state, images) and the action taken at t. Written into the staging
-    folder, then renamed to `root` (sim/demos.py: publishing)."""
+    folder, then renamed to `root` (sim/demo_writer.py: publishing)."""
     if not staged:
         raise ValueError(f"no staged episodes to write to {root}")
-    with sim_demos.publishing(root) as partial:
+    with demo_writer.publishing(root) as partial:
         _write_lerobot(partial, staged, repo_id, fps)
 
 
@@ -72,7 +72,7 @@ def _write_lerobot(root: pathlib.Path, staged: list[pathlib.Path], repo_id: str,
 
     ds, features = None, None
     for path in staged:
-        prompt, states, actions, images = sim_demos._read_staged(path, CAMERAS)
+        prompt, states, actions, images = demo_writer.read_staged(path, CAMERAS)
         shapes = _features(states, actions, images)
         if ds is None:
             features = shapes
@@ -102,7 +102,7 @@ def _simulate_task(config, trials: list[int], num_episodes: int, staging: pathli
         return experts.run_expert(envs[0], trial)
 
     try:
-        return sim_demos.stage_until(staging, stage_name(config.suite, config.task_id), trials, num_episodes, run)
+        return demo_writer.stage_until(staging, stage_name(config.suite, config.task_id), trials, num_episodes, run)
     finally:
         for env in envs:
             env.close()
@@ -194,7 +194,7 @@ def generate(
                 "placement_seeds": env_lib.PLACEMENT_SEEDS if init_states == "fresh" else None,
                 "resolution": resolution, "image_size": image_size, "antialias": antialias,
                 "max_steps": configs[tasks[0]].episode_cap}
-    staging = sim_demos.open_staging(out, settings, fixup=_old_settings)
+    staging = demo_writer.open_staging(out, settings, fixup=_old_settings)
     if staging is None:  # the dataset is complete
         return out
     t0 = time.perf_counter()
@@ -219,7 +219,7 @@ def generate(
                            f"{sorted(n for n, k in short.items() if k == 0)}")
     if short:
         print(f"warning: fewer than {num_episodes} successes in {len(trials)} trials: {short}")
-    paths = [sim_demos.stage_path(staging, stage_name(suite, t), trial) for t in tasks for trial in kept[t]]
+    paths = [demo_writer.stage_path(staging, stage_name(suite, t), trial) for t in tasks for trial in kept[t]]
     (staging / "kept.json").write_text(json.dumps({stage_name(suite, t): k for t, k in kept.items()}))
     print(f"simulated in {time.perf_counter() - t0:.0f} s; writing {len(paths)} episodes to {out}", flush=True)
     write_dataset(out, paths, repo_id)

@@ -26,6 +26,7 @@ from typing import Any
 
 from priorvla_jax.errors import SettingError
 from priorvla_jax.sim import evaluate as sim_evaluate
+from priorvla_jax.sim import rollout
 from priorvla_jax.sim.episode_log import append_record, check_policy, check_settings, load_records, record_settings
 from priorvla_jax.sim.libero import suites
 from priorvla_jax.sim.media import plot_success_rates, video_support, write_video
@@ -204,7 +205,7 @@ def evaluate(config: LiberoEvalConfig, log: Callable[[str], None] = print, *,
             env = env_lib.LiberoEnv(config.env_config(task_id))
             try:
                 for task, suite, trial in todo:
-                    record, frames = sim_evaluate.run_episode(
+                    record, frames = rollout.run_episode(
                         env, infer, task, suite, trial, config.replan_steps, VIDEO_CAMERA if video else None,
                         config.video_size, None, env_lib.ACTION_DIM)
                     record["task_id"] = task_id

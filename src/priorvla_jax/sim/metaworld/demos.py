@@ -14,7 +14,7 @@ import pathlib
 import time
 
 from priorvla_jax.errors import SettingError
-from priorvla_jax.sim import demos as sim_demos
+from priorvla_jax.sim import demo_writer
 
 FPS = 80  # Meta-World's control rate (5 substeps of 2.5 ms)
 
@@ -36,7 +36,7 @@ def _simulate_task(config, seeds: list[int], num_episodes: int, noise: float, st
         return experts.run_expert(env, seed, noise=noise)
 
     try:
-        return sim_demos.stage_until(staging, stage_name(config.task, config.scene.mode), seeds, num_episodes, run)
+        return demo_writer.stage_until(staging, stage_name(config.task, config.scene.mode), seeds, num_episodes, run)
     finally:
         if env is not None:
             env.close()
@@ -103,7 +103,7 @@ def generate(
                 "max_steps": max_steps, "num_episodes": num_episodes}
     if "hard" in modes:
         settings["hard_scene_revision"] = scenes.HARD_SCENE_REVISION
-    staging = sim_demos.open_staging(out, settings)
+    staging = demo_writer.open_staging(out, settings)
     if staging is None:
         return out
     seeds = list(range(start_seed, start_seed + max_attempts))
@@ -128,10 +128,10 @@ def generate(
         raise RuntimeError(f"no successful episode in seeds {seeds[0]}..{seeds[-1]} for {sorted(short)}")
     if short:
         print(f"warning: fewer than {num_episodes} successes in {max_attempts} seeds: {short}")
-    paths = [sim_demos.stage_path(staging, stage_name(*c), s) for c in cells for s in kept[c]]
+    paths = [demo_writer.stage_path(staging, stage_name(*c), s) for c in cells for s in kept[c]]
     (staging / "kept.json").write_text(json.dumps({stage_name(*c): k for c, k in kept.items()}))
     print(f"simulated in {time.perf_counter() - t0:.0f} s; writing {len(paths)} episodes to {out}", flush=True)
-    sim_demos.write_dataset(out, paths, tuple(cameras), repo_id, fps=FPS)
-    sim_demos.record_seconds(out, time.perf_counter() - t0)
+    demo_writer.write_dataset(out, paths, tuple(cameras), repo_id, fps=FPS)
+    demo_writer.record_seconds(out, time.perf_counter() - t0)
     print(f"done: {out} ({time.perf_counter() - t0:.0f} s)")
     return out

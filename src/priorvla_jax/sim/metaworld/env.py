@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from priorvla_jax.errors import SettingError
-from priorvla_jax.sim.env import StepResult, check_seed  # the ALOHA env's step result and seed check
+from priorvla_jax.sim.episode import StepResult, check_seed
 from priorvla_jax.sim.metaworld import scenes, tasks
 
 # Request camera names -> Meta-World's MJCF cameras.

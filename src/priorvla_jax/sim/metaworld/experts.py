@@ -14,7 +14,7 @@ import warnings
 
 import numpy as np
 
-from priorvla_jax.sim.experts import Episode  # the ALOHA experts' record (states, actions, images, ...)
+from priorvla_jax.sim.episode import Episode
 from priorvla_jax.sim.metaworld import env as env_lib
 from priorvla_jax.sim.metaworld import tasks
 

@@ -4,7 +4,7 @@ Easy is Meta-World's stock scene. Hard is visual out-of-distribution on top of t
 randomised object and goal positions: the table, floor, wall and sky get a procedural texture and a colour
 set, the lights a level, tint and directions (with a small rate of extreme lighting), and 1-5 static
 distractors stand on the table's edges. All of it draws from the ALOHA scenes' two disjoint pools
-(`priorvla_jax.sim.scenes`: no texture, colour set, distractor shape or light setting appears in both), so
+(`priorvla_jax.sim.appearance`: no texture, colour set, distractor shape or light setting appears in both), so
 an episode in the "eval" pool is out of distribution for a policy trained on "train"-pool demos.
 
 Nothing of Hard touches the physics: the distractors are visual geoms (no contacts) added after every body
@@ -19,8 +19,8 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from priorvla_jax.sim import scenes as aloha_scenes
-from priorvla_jax.sim.scenes import SceneConfig  # noqa: F401  (the same Easy / Hard / pool settings)
+from priorvla_jax.sim import appearance
+from priorvla_jax.sim.appearance import SceneConfig  # noqa: F401  (the same Easy / Hard / pool settings)
 
 # Bumped when Hard scenes change, so demos rendered from older ones are never reused (demos.py records it).
 HARD_SCENE_REVISION = 1
@@ -42,19 +42,19 @@ class SceneSample:
     colour_set: tuple | None = None
     light: tuple | None = None
     light_dirs: tuple[tuple[float, float, float], ...] = ()
-    distractors: tuple[aloha_scenes.Distractor, ...] = ()
+    distractors: tuple[appearance.Distractor, ...] = ()
 
 
-def sample_scene(config: aloha_scenes.SceneConfig, seed: int) -> SceneSample:
+def sample_scene(config: appearance.SceneConfig, seed: int) -> SceneSample:
     """The scene of episode `seed` (a random stream apart from Meta-World's object / goal positions)."""
     if config.mode == "easy":
         return SceneSample(mode="easy", pool=config.pool)
     rng = np.random.default_rng([int(seed), 0x4D57])
     pool = config.pool
-    light, dirs = aloha_scenes.sample_lights(rng, pool, config.extreme_light_rate)
-    colours = aloha_scenes.COLOUR_SETS[pool][rng.integers(len(aloha_scenes.COLOUR_SETS[pool]))]
-    texture = aloha_scenes.TEXTURES[pool][rng.integers(len(aloha_scenes.TEXTURES[pool]))]
-    shapes = aloha_scenes.DISTRACTOR_SHAPES[pool]
+    light, dirs = appearance.sample_lights(rng, pool, config.extreme_light_rate)
+    colours = appearance.COLOUR_SETS[pool][rng.integers(len(appearance.COLOUR_SETS[pool]))]
+    texture = appearance.TEXTURES[pool][rng.integers(len(appearance.TEXTURES[pool]))]
+    shapes = appearance.DISTRACTOR_SHAPES[pool]
     placed: list[np.ndarray] = []
     distractors = []
     for _ in range(int(rng.integers(1, config.max_distractors + 1))):
@@ -67,8 +67,8 @@ def sample_scene(config: aloha_scenes.SceneConfig, seed: int) -> SceneSample:
             continue
         placed.append(xy)
         rgb = tuple(float(c) for c in np.clip(np.asarray(colours[4]) + rng.uniform(-0.08, 0.08, 3), 0, 1))
-        z = aloha_scenes._resting_half_height(shape)
-        distractors.append(aloha_scenes.Distractor(shape=shape, pos=(float(xy[0]), float(xy[1]), float(z)), rgb=rgb))
+        z = appearance.resting_half_height(shape)
+        distractors.append(appearance.Distractor(shape=shape, pos=(float(xy[0]), float(xy[1]), float(z)), rgb=rgb))
     return SceneSample(mode="hard", pool=pool, texture=texture, colour_set=colours, light=light,
                        light_dirs=tuple(dirs), distractors=tuple(distractors))
 
@@ -110,5 +110,5 @@ def apply_hard(spec: mujoco.MjSpec, scene: SceneSample) -> None:
         if tex.type == mujoco.mjtTexture.mjTEXTURE_SKYBOX:
             tex.builtin, tex.rgb1, tex.rgb2 = mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, list(bg1), list(bg2)
     # Visual-only distractors: no contacts, so the physics stays the stock scene's.
-    aloha_scenes.apply_lights_and_distractors(spec, scene.light, scene.light_dirs, scene.distractors, contype=0,
+    appearance.apply_lights_and_distractors(spec, scene.light, scene.light_dirs, scene.distractors, contype=0,
                                               conaffinity=0)

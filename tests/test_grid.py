@@ -11,15 +11,15 @@ import pathlib
 import numpy as np
 import pytest
 
+from priorvla_jax import grid as bm
 from priorvla_jax import paths
-from priorvla_jax.sim import benchmark as bm
 
 HELDOUT = ("door-lock",)
 BASE_TASKS = ("drawer-close", "door-open")
 
 
-def _tiny_grid(out_dir: pathlib.Path) -> bm.BenchmarkConfig:
-    return bm.BenchmarkConfig(
+def _tiny_grid(out_dir: pathlib.Path) -> bm.GridConfig:
+    return bm.GridConfig(
         benchmark="metaworld", out_dir=str(out_dir), tasks=HELDOUT, demos=(1,), steps=(2,), other_demos=(),
         main_methods=("priorvla",), other_methods=(), main_eval_episodes=1, other_eval_episodes=1,
         base_tasks=BASE_TASKS, base_task_episodes=2, max_steps=20,
@@ -114,23 +114,23 @@ def test_grid_end_to_end_and_resume(tmp_path):
 
 def test_grid_guards():
     with pytest.raises(ValueError, match="overlap the evaluation seeds"):
-        bm.BenchmarkConfig(pool_seed=10_010)
+        bm.GridConfig(pool_seed=10_010)
     with pytest.raises(ValueError, match="unknown cells"):
-        bm.BenchmarkConfig(only=("priorvla/large",))
+        bm.GridConfig(only=("priorvla/large",))
     with pytest.raises(ValueError, match="base's own pretraining tasks"):
-        bm.BenchmarkConfig(tasks=("drawer-open",))
+        bm.GridConfig(tasks=("drawer-open",))
     with pytest.raises(ValueError, match="unknown metaworld tasks"):
-        bm.BenchmarkConfig(tasks=("door-lock-v3",))
+        bm.GridConfig(tasks=("door-lock-v3",))
     with pytest.raises(ValueError, match="ascending"):
-        bm.BenchmarkConfig(demos=(10, 5), steps=(1, 1))
+        bm.GridConfig(demos=(10, 5), steps=(1, 1))
     with pytest.raises(ValueError, match="give steps too"):
-        bm.BenchmarkConfig(demos=(5, 50))
+        bm.GridConfig(demos=(5, 50))
     with pytest.raises(ValueError, match="not model variants"):
-        bm.BenchmarkConfig(main_methods=("priorvla_mw",))
+        bm.GridConfig(main_methods=("priorvla_mw",))
     with pytest.raises(ValueError, match="other_demos .7. are not regimes"):
-        bm.BenchmarkConfig(other_demos=(7,))
+        bm.GridConfig(other_demos=(7,))
     with pytest.raises(ValueError, match="unknown benchmark"):
-        bm.BenchmarkConfig(benchmark="robotwin")
+        bm.GridConfig(benchmark="robotwin")
 
 
 def test_metaworld_grid_defaults():
@@ -138,7 +138,7 @@ def test_metaworld_grid_defaults():
     others 50, every method from the shipped base with the same steps within a regime."""
     from priorvla_jax.sim.metaworld import tasks
 
-    grid = bm.BenchmarkConfig()
+    grid = bm.GridConfig()
     assert grid.tasks == tasks.ml45_split()["test"] and not set(grid.tasks) & set(tasks.BASE_TASKS)
     assert grid.regimes() == ("fewshot5", "fewshot10", "standard")
     assert ("pi05_lora", "fewshot10") in grid.cells() and ("pi05_lora", "fewshot5") not in grid.cells()
@@ -159,7 +159,7 @@ def test_metaworld_grid_defaults():
 
 
 def test_aloha_grid_configs():
-    grid = bm.BenchmarkConfig(benchmark="aloha")
+    grid = bm.GridConfig(benchmark="aloha")
     assert grid.tasks == ("transfer_cube_mirrored",) and grid.regimes() == ("fewshot10", "standard")
     config = bm.train_config(grid, "pi05_full", "fewshot10")
     assert config.name == "pi05_full_sim" and config.data.dataset.episodes_per_task == 10
@@ -197,7 +197,7 @@ def test_committed_metaworld_cells_belong_to_this_grid():
     regimes' steps, needs its cells rerun), each cell file is a cell of it with its episode counts, and the
     table in docs/benchmark.md is the one those files render."""
     out = paths.REPO_ROOT / "benchmarks" / "metaworld"
-    bench = bm.BenchmarkConfig(out_dir=str(out))
+    bench = bm.GridConfig(out_dir=str(out))
     assert (out / bm.SETTINGS_FILE).is_file(), f"{out / bm.SETTINGS_FILE} is missing"
     bm.check_settings(bench)
     files = sorted(out.glob(f"cells/*/*/{bm.CELL_FILE}"))

@@ -25,8 +25,9 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from priorvla_jax.sim import env as env_lib
-from priorvla_jax.sim import scenes
+from priorvla_jax.sim.aloha import env as env_lib
+from priorvla_jax.sim.aloha import scenes
+from priorvla_jax.sim.episode import Episode
 
 # gym-aloha's nominal mocap start poses; the gripper orientations of the waypoints are defined from them.
 _INIT_LEFT = (np.array([-0.31718881, 0.5, 0.29525084]), np.array([1.0, 0, 0, 0]))
@@ -320,19 +321,6 @@ def plan(task: str, seed: int, scene: scenes.SceneSample, horizon: int = env_lib
     left, right = nominal_waypoints(task, poses, scene.table_dz, horizon, start)
     align = PegAlignment(PegAlignment.start_step(horizon)) if task == "insertion" else None
     return track(model, data, left, right, range(horizon), align)
-
-
-@dataclasses.dataclass
-class Episode:
-    """One recorded episode. Per step t: the request seen before acting and the action taken."""
-
-    seed: int
-    states: np.ndarray  # [T, 14] float32
-    actions: np.ndarray  # [T, 14] float32
-    images: dict[str, np.ndarray]  # cam -> [T, 3, H, W] uint8
-    prompt: str
-    success: bool
-    max_reward: int
 
 
 ARM_JOINTS = np.r_[0:6, 7:13]  # the 12 arm joints of an action [14] (grippers at 6 and 13)

@@ -15,8 +15,8 @@ import multiprocessing
 
 import numpy as np
 
-from priorvla_jax.sim import env as env_lib
-from priorvla_jax.sim import scenes
+from priorvla_jax.sim.aloha import env as env_lib
+from priorvla_jax.sim.aloha import scenes
 
 NUM_LABELS = 6  # the most any task has: Insertion's peg xyz + socket xyz
 

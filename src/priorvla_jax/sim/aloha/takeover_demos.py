@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from priorvla_jax.sim import demos
+from priorvla_jax.sim import demo_writer
 
 SEED_RECORD = "{task}_seed_{seed:010d}.json"
 TAKEOVER_FILE = "{task}_seed_{seed:010d}_from_{step:03d}.npz"
@@ -26,7 +26,7 @@ def run_seed(env, infer, seed: int, switches: tuple[int, ...], k: int, temporal_
              staging: pathlib.Path) -> dict:
     """Drives seed once, runs the takeover at every switch reached, stages the successful ones; returns
     (and stages) the seed's record: per switch reached, the takeover's success and reward."""
-    from priorvla_jax.sim import takeover
+    from priorvla_jax.sim.aloha import takeover
 
     task = env.config.task
     snaps = takeover.drive(env, infer, seed, list(switches), k, temporal_ensemble)
@@ -36,7 +36,7 @@ def run_seed(env, infer, seed: int, switches: tuple[int, ...], k: int, temporal_
         record["takeovers"][str(step)] = {"success": bool(ep.success), "max_reward": int(ep.max_reward),
                                           "frames": len(ep.actions)}
         if ep.success:
-            demos._save_staged(staging / TAKEOVER_FILE.format(task=task, seed=seed, step=step), ep)
+            demo_writer.save_staged(staging / TAKEOVER_FILE.format(task=task, seed=seed, step=step), ep)
     tmp = staging / (SEED_RECORD.format(task=task, seed=seed) + ".tmp")
     tmp.write_text(json.dumps(record))
     tmp.replace(staging / SEED_RECORD.format(task=task, seed=seed))
@@ -46,7 +46,7 @@ def run_seed(env, infer, seed: int, switches: tuple[int, ...], k: int, temporal_
 def kept_summary(root: str | pathlib.Path) -> dict:
     """{task: {switch step: [kept, tried]}} over the seeds staged for the dataset at root."""
     out: dict = {}
-    for f in sorted(demos.staging_dir(pathlib.Path(root)).glob("*_seed_*.json")):
+    for f in sorted(demo_writer.staging_dir(pathlib.Path(root)).glob("*_seed_*.json")):
         rec = json.loads(f.read_text())
         for step, r in rec["takeovers"].items():
             cell = out.setdefault(rec["task"], {}).setdefault(step, [0, 0])
@@ -114,7 +114,7 @@ def generate(
       height: camera image height (the base's demos': 112).
       width: camera image width.
       cameras: cameras recorded (and sent to the policy).
-      with_demos: a demos dataset root (sim/demos.py) whose staged successful episodes are written first,
+      with_demos: a demos dataset root (sim/aloha/demos.py) whose staged successful episodes are written first,
         so the dataset holds the demos and the takeovers.
       repo_id: LeRobot repo id in the dataset's metadata.
       progress: show a progress bar per task.
@@ -122,8 +122,8 @@ def generate(
     from tqdm import tqdm
 
     from priorvla_jax.serving.policy import Policy
-    from priorvla_jax.sim import env as env_lib
-    from priorvla_jax.sim import scenes, takeover
+    from priorvla_jax.sim.aloha import env as env_lib
+    from priorvla_jax.sim.aloha import scenes, takeover
 
     out = pathlib.Path(root)
     bad = [t for t in tasks if t not in takeover.TASKS]
@@ -138,7 +138,7 @@ def generate(
                                 f"scripts/pretrain_sim_base.py, or a training checkpoint's step folder)")
     demo_files = []
     if with_demos is not None:
-        demo_staging = demos.staging_dir(pathlib.Path(with_demos))
+        demo_staging = demo_writer.staging_dir(pathlib.Path(with_demos))
         demo_files = sorted(p for p in demo_staging.glob("*_seed_*.npz") if bool(np.load(p)["success"]))
         if not demo_files:
             raise FileNotFoundError(f"no staged successful demos in {demo_staging} (with_demos={with_demos})")
@@ -150,7 +150,7 @@ def generate(
                 "cameras": list(cameras), "with_demos": with_demos}
     if task_switches:  # only then: a staging folder made without them keeps its settings
         settings["task_switches"] = {t: list(v) for t, v in per_task.items()}
-    staging = demos.open_staging(out, settings)
+    staging = demo_writer.open_staging(out, settings)
     if staging is None:  # the dataset is complete
         return out
     policy = Policy.from_checkpoint(config_name, ckpt, param_dtype="float32", num_steps=num_denoise_steps)
@@ -179,6 +179,6 @@ def generate(
         raise RuntimeError(f"no successful takeover in {seeds_per_task} seeds per task of {tasks}")
     print(f"{len(kept)} takeovers kept in {time.perf_counter() - t0:.0f} s; writing them"
           f"{f' after {len(demo_files)} demos' if demo_files else ''} to {out}")
-    demos.write_dataset(out, demo_files + kept, tuple(cameras), repo_id)
+    demo_writer.write_dataset(out, demo_files + kept, tuple(cameras), repo_id, fps=round(1 / env_lib.CONTROL_DT))
     print(f"done: {out}")
     return out

@@ -22,7 +22,8 @@ import mujoco
 import numpy as np
 
 from priorvla_jax.errors import SettingError
-from priorvla_jax.sim import scenes
+from priorvla_jax.sim.aloha import scenes
+from priorvla_jax.sim.episode import StepResult, check_seed  # noqa: F401  (ALOHA's users read env.check_seed)
 
 CONTROL_DT = 0.02  # 50 Hz
 # Episode length: ACT's and LeRobot's evaluations of these tasks run 400 steps (8 s); gym-aloha registers
@@ -97,12 +98,6 @@ def sample_object_poses(task: str, seed: int) -> np.ndarray:
         pose[:, 0] *= -1
         return pose
     return np.stack(sample_insertion_pose(seed)).astype(float)
-
-
-def check_seed(seed) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
-        raise SettingError(f"episodes are defined by an explicit integer seed in [0, 2**32), got {seed!r}")
-    return int(seed)
 
 
 def make_fast(model: mujoco.MjModel) -> None:
@@ -259,14 +254,6 @@ class AlohaSimEnv:
                                for arm in ("left", "right")]
         if self.config.cameras:
             self._renderer = mujoco.Renderer(model, self.config.height, self.config.width)
-
-
-@dataclasses.dataclass(frozen=True)
-class StepResult:
-    observation: dict
-    reward: int
-    success: bool
-    done: bool
 
 
 def place_objects(poses: np.ndarray, table_dz: float) -> np.ndarray:

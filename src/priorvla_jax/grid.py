@@ -110,11 +110,11 @@ def _metaworld() -> Suite:
 
 
 def _aloha() -> Suite:
-    from priorvla_jax.sim import scenes
+    from priorvla_jax.sim.aloha import scenes
     from priorvla_jax.training.configs import sim
 
     def make_demos(root, task_names, num_episodes, start_seed):
-        from priorvla_jax.sim import demos
+        from priorvla_jax.sim.aloha import demos
 
         h, w = sim.SIM_DEMO_SIZE
         return demos.generate(root, tasks=task_names, mode="easy", num_episodes=num_episodes,
@@ -145,7 +145,7 @@ def regime_name(n: int) -> str:
 
 
 @dataclasses.dataclass(frozen=True)
-class BenchmarkConfig:
+class GridConfig:
     """The grid. Defaults: the benchmark's (`Suite`); 100 evaluation episodes per mode for the two headline
     methods (and the base), 50 for the rest, pooled over the held-out tasks.
 
@@ -319,7 +319,7 @@ class BenchmarkConfig:
         return pathlib.Path(self.out_dir) / "cells" / method / regime
 
 
-def train_config(bench: BenchmarkConfig, method: str, regime: str):
+def train_config(bench: GridConfig, method: str, regime: str):
     """The method's registered `<variant><suffix>` config on the regime's demos, for the regime's steps."""
     from priorvla_jax.data.lerobot_source import DatasetSpec
     from priorvla_jax.training import config as config_lib
@@ -344,7 +344,7 @@ def train_config(bench: BenchmarkConfig, method: str, regime: str):
     )
 
 
-def _trained_checkpoint(bench: BenchmarkConfig, method: str, regime: str, log,
+def _trained_checkpoint(bench: GridConfig, method: str, regime: str, log,
                         progress: bool = False) -> tuple[pathlib.Path, float]:
     from priorvla_jax.training import checkpoints
     from priorvla_jax.training.trainer import train
@@ -384,7 +384,7 @@ def eval_seconds(*eval_dirs: pathlib.Path) -> float:
     return sum(r["wall_s"] for d in eval_dirs for r in episode_log.load_records(d).values())
 
 
-def evaluations(bench: BenchmarkConfig, method: str, cell: pathlib.Path) -> dict:
+def evaluations(bench: GridConfig, method: str, cell: pathlib.Path) -> dict:
     """The cell's two evaluations: the held-out tasks (Easy and Hard) and the base's tasks (Hard)."""
     from priorvla_jax.sim.evaluate import EvalConfig
 
@@ -398,7 +398,7 @@ def evaluations(bench: BenchmarkConfig, method: str, cell: pathlib.Path) -> dict
     return out
 
 
-def run_cell(bench: BenchmarkConfig, method: str, regime: str, log: Callable[[str], None] = print,
+def run_cell(bench: GridConfig, method: str, regime: str, log: Callable[[str], None] = print,
              progress: bool = False) -> dict:
     """Trains (unless the base) and evaluates one cell, with progress bars if `progress`; writes and returns
     its cell.json record."""
@@ -444,14 +444,14 @@ def run_cell(bench: BenchmarkConfig, method: str, regime: str, log: Callable[[st
     return record
 
 
-def write_filmstrip(bench: BenchmarkConfig, policy, settings: dict, path: pathlib.Path) -> pathlib.Path:
+def write_filmstrip(bench: GridConfig, policy, settings: dict, path: pathlib.Path) -> pathlib.Path:
     """One Hard episode of the first held-out task on the first evaluation seed, run after the evaluation
     (the policy's noise draws, hence perhaps the outcome, differ from the evaluation's run of that seed; the
     outcome is recorded beside it): FILMSTRIP_FRAMES frames evenly spaced from the first to the last."""
     from PIL import Image
 
     from priorvla_jax.sim import benchmarks
-    from priorvla_jax.sim.evaluate import run_episode
+    from priorvla_jax.sim.rollout import run_episode
 
     b = benchmarks.get(bench.benchmark)
     task, seed = bench.tasks[0], bench.eval_seed
@@ -472,13 +472,13 @@ def write_filmstrip(bench: BenchmarkConfig, policy, settings: dict, path: pathli
     return path
 
 
-def make_pool(bench: BenchmarkConfig, log: Callable[[str], None] = print) -> pathlib.Path:
+def make_pool(bench: GridConfig, log: Callable[[str], None] = print) -> pathlib.Path:
     n = max(bench.demos)
     log(f"Easy demo pool: {n} episodes of each of {list(bench.tasks)} -> {bench.pool_dir}")
     return bench.suite.make_demos(pathlib.Path(bench.pool_dir), tuple(bench.tasks), n, bench.pool_seed)
 
 
-def run(bench: BenchmarkConfig, log: Callable[[str], None] = print, progress: bool = False) -> str:
+def run(bench: GridConfig, log: Callable[[str], None] = print, progress: bool = False) -> str:
     """The demo pool, then every selected cell not yet finished (training with a progress bar if `progress`),
     then the report. Returns the report text."""
     check_settings(bench)
@@ -495,7 +495,7 @@ def run(bench: BenchmarkConfig, log: Callable[[str], None] = print, progress: bo
 # --- the report, from the cell.json files ----------------------------------------------------------------
 
 
-def load_cells(bench: BenchmarkConfig) -> dict[tuple[str, str], dict]:
+def load_cells(bench: GridConfig) -> dict[tuple[str, str], dict]:
     out = {}
     for method, regime in bench.cells():
         path = bench.cell_dir(method, regime) / CELL_FILE
@@ -522,12 +522,12 @@ def _cell_text(row: dict | None) -> str:
     return f"{row['rate']:.0%} [{row['wilson_low']:.0%}, {row['wilson_high']:.0%}] ({row['successes']}/{row['n']})"
 
 
-def _method_order(bench: BenchmarkConfig) -> list[str]:
+def _method_order(bench: GridConfig) -> list[str]:
     methods = [BASE_METHOD] if bench.include_base else []
     return methods + [m for m in bench.main_methods + bench.other_methods if m not in methods]
 
 
-def report_table(bench: BenchmarkConfig, cells: dict[tuple[str, str], dict]) -> str:
+def report_table(bench: GridConfig, cells: dict[tuple[str, str], dict]) -> str:
     """Markdown, a row per finished cell (method x regime): the held-out tasks pooled in Easy and in Hard,
     then the base's tasks in Hard, each 'rate [Wilson 95%] (successes/n)'."""
     lines = ["| method | regime | demos per task | held-out Easy | held-out Hard | base tasks Hard |",
@@ -543,7 +543,7 @@ def report_table(bench: BenchmarkConfig, cells: dict[tuple[str, str], dict]) -> 
     return "\n".join(lines)
 
 
-def per_task_table(bench: BenchmarkConfig, cells: dict[tuple[str, str], dict]) -> str:
+def per_task_table(bench: GridConfig, cells: dict[tuple[str, str], dict]) -> str:
     """Markdown: successes/n per held-out task and mode (rows) for every finished cell (columns)."""
     keys = [k for k in cells]
     lines = ["| task | mode | " + " | ".join(f"{m}/{r}" for m, r in keys) + " |", "|---|---|" + "---|" * len(keys)]
@@ -557,7 +557,7 @@ def per_task_table(bench: BenchmarkConfig, cells: dict[tuple[str, str], dict]) -
     return "\n".join(lines)
 
 
-def write_report(bench: BenchmarkConfig, docs: str | pathlib.Path | None = None) -> str:
+def write_report(bench: GridConfig, docs: str | pathlib.Path | None = None) -> str:
     """report.md (the tables and the CPU time per cell) and report.png (the held-out tasks' pooled rates
     with their intervals), from the cell.json files; with `docs`, the table also replaces the marked block."""
     out = pathlib.Path(bench.out_dir)
@@ -605,7 +605,7 @@ def replace_marked_block(path: pathlib.Path, table: str) -> None:
 UNRECORDED = ("only", "out_dir", "pool_dir", "save_videos")
 
 
-def check_settings(bench: BenchmarkConfig) -> None:
+def check_settings(bench: GridConfig) -> None:
     """Records the grid's settings in out_dir; refuses an out_dir whose cells were made with other ones
     (UNRECORDED aside)."""
     path = pathlib.Path(bench.out_dir) / SETTINGS_FILE

@@ -33,8 +33,8 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from priorvla_jax.sim import env as env_lib
-from priorvla_jax.sim import experts
+from priorvla_jax.sim.aloha import env as env_lib
+from priorvla_jax.sim.aloha import experts
 
 TASKS = ("transfer_cube", "insertion")
 # Which arm (0 left, 1 right) takes which object (index into the task's object poses). TransferCube's left
@@ -233,7 +233,7 @@ def drive(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], seed: int, sw
 
     A switch never causes a query: the snapshots are states of the rollout evaluation itself produces
     (a re-query at a switch step would shift every later query off evaluation's grid)."""
-    from priorvla_jax.sim.evaluate import check_actions, to_execute
+    from priorvla_jax.sim.rollout import check_actions, to_execute
 
     obs = env.reset(seed)
     grippers = (0.0, 0.0)  # experts start closed: the start pose's fingers
