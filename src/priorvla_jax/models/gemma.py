@@ -231,6 +231,7 @@ class Block(nn.Module):
     (ada)RMSNorm -> per-expert GeGLU -> gated residual."""
 
     configs: Sequence[Config | None]
+    reference_ops: bool = False  # see Module.reference_ops
 
     @nn.compact
     def __call__(self, xs, kv_cache, positions, attn_mask, adarms_cond):
@@ -248,7 +249,9 @@ class Block(nn.Module):
             y = gate = None
             if x is not None:
                 y, gate = RMSNorm(name="pre_ffw_norm" + expert_suffix(i))(x, adarms_cond[i])
-                y = lora_lib.FeedForward(c.width, c.mlp_dim, lora=c.lora("ffn"), name="mlp" + expert_suffix(i))(y)
+                y = lora_lib.FeedForward(
+                    c.width, c.mlp_dim, lora=c.lora("ffn"), autodiff_gelu=self.reference_ops, name="mlp" + expert_suffix(i)
+                )(y)
             ffw_out.append(y), gates.append(gate)
         xs = [_gated_residual(x, y, g) for x, y, g in zip(xs, ffw_out, gates, strict=True)]
         # Per-layer hidden states, for tests and analysis: apply(..., mutable=["intermediates"]).
@@ -270,8 +273,12 @@ class Module(nn.Module):
     embed_dtype: str = "bfloat16"
     remat: Literal["none", "nothing_saveable", "dots_saveable"] = "nothing_saveable"
     # Unroll the layer scan (True: fully). XLA's cost analysis counts a loop body once, so FLOP counts
-    # need the unrolled program; training and sampling keep the loop (faster compiles).
+    # need the unrolled program; the CPU configs train unrolled (TrainConfig.unroll_train_layers), the
+    # rest keep the loop (faster compiles).
     unroll_layers: bool = False
+    # The GeGLU through autodiff of `nn.gelu` instead of `lora.geglu`'s hand-written backward (same math;
+    # the equivalence tests' reference).
+    reference_ops: bool = False
 
     def setup(self):
         present = [c for c in self.configs if c is not None]
@@ -293,7 +300,7 @@ class Module(nn.Module):
             in_axes=(0, nn.broadcast, nn.broadcast, nn.broadcast),
             length=present[0].depth,
             unroll=present[0].depth if self.unroll_layers else 1,
-        )(self.configs, name="layers")
+        )(self.configs, self.reference_ops, name="layers")
         self.final_norms = [
             None if c is None else RMSNorm(name="final_norm" + expert_suffix(i)) for i, c in enumerate(self.configs)
         ]

@@ -12,6 +12,7 @@ import math
 import re
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 # The einsum label reserved for the LoRA rank; must not occur in any model equation.
@@ -80,6 +81,43 @@ class Einsum(nn.Module):
         return y
 
 
+_GELU_C = math.sqrt(2.0 / math.pi)
+
+
+def _gelu_tanh(x):
+    """`nn.gelu(x, approximate=True)`'s formula, and the tanh it needs for its derivative."""
+    t = jnp.tanh(_GELU_C * (x + 0.044715 * x**3))
+    return 0.5 * x * (1.0 + t), t
+
+
+@jax.custom_vjp
+def geglu(gate, up):
+    """`gelu_tanh(gate) * up`, elementwise; [..., F] x [..., F] -> [..., F].
+
+    The same function as autodiff of `nn.gelu(gate, approximate=True) * up`, with a hand-written backward
+    that keeps only (gate, up) and recomputes the tanh: autodiff saves six [B, T, F] intermediates of the
+    forward and XLA's CPU backend fuses the elementwise backward that reads them into the transpose its
+    weight-gradient matmul wants, a strided pass that was the largest non-matmul cost of the CPU train step
+    (docs/training.md, profile).
+    """
+    return _gelu_tanh(gate)[0] * up
+
+
+def _geglu_fwd(gate, up):
+    return geglu(gate, up), (gate, up)
+
+
+def _geglu_bwd(res, g):
+    gate, up = res
+    gelu, t = _gelu_tanh(gate)
+    # d/dx [0.5 x (1 + tanh(u))] with u = c (x + 0.044715 x^3).
+    dgelu = 0.5 * (1.0 + t) + 0.5 * gate * (1.0 - t * t) * _GELU_C * (1.0 + 3 * 0.044715 * gate * gate)
+    return g * up * dgelu, g * gelu
+
+
+geglu.defvjp(_geglu_fwd, _geglu_bwd)
+
+
 class FeedForward(nn.Module):
     """GeGLU feed-forward: `linear(gelu_tanh(x @ gating[0]) * (x @ gating[1]))`.
 
@@ -90,6 +128,7 @@ class FeedForward(nn.Module):
     features: int
     hidden_dim: int
     lora: LoRAConfig | None = None
+    autodiff_gelu: bool = False  # the reference path of `geglu`: autodiff of `nn.gelu(gate) * up`
 
     @nn.compact
     def __call__(self, x):
@@ -116,7 +155,7 @@ class FeedForward(nn.Module):
 
         gate = self._dot(x, gating[0], None if gating_lora is None else (gating_lora[0][0], gating_lora[1][0]))
         up = self._dot(x, gating[1], None if gating_lora is None else (gating_lora[0][1], gating_lora[1][1]))
-        hidden = nn.gelu(gate, approximate=True) * up
+        hidden = nn.gelu(gate, approximate=True) * up if self.autodiff_gelu else geglu(gate, up)
         return self._dot(hidden, linear, linear_lora)
 
     def _dot(self, x, w, lora_ab):

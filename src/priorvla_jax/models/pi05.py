@@ -45,7 +45,13 @@ class Pi05Config:
     camera_keys: tuple[str, ...] = DEFAULT_CAMERAS  # image inputs, in token order
     image_resolution: tuple[int, int] = (224, 224)  # (height, width) the model sees
     remat: str = "nothing_saveable"  # "none" | jax.checkpoint_policies name
-    unroll_layers: bool = False  # fully unrolled layer loops (for XLA FLOP counts only)
+    # Fully unrolled layer loops: XLA's cost analysis counts a loop body once, so FLOP counts need them, and
+    # on the CPU the unrolled step is faster at these narrow widths (no per-layer slicing of the stacked
+    # weights and residuals; docs/training.md, "Where a CPU step's time goes").
+    unroll_layers: bool = False
+    # The implementations the CPU speed-ups replaced (the convolutional patch embedding, autodiff's GeGLU
+    # backward), same math: the equivalence tests train with both and compare (tests/training/).
+    reference_ops: bool = False
 
     @property
     def vlm(self) -> gemma.Config:
@@ -255,9 +261,11 @@ def build_modules(c: Pi05Config, experts) -> tuple[gemma.Module, siglip.Module]:
         embed_dtype=c.dtype,
         remat=c.remat,
         unroll_layers=c.unroll_layers,
+        reference_ops=c.reference_ops,
     )
     img = siglip.Module(
-        c.siglip, num_classes=c.vlm.width, dtype_mm=c.dtype, remat=c.remat, unroll_layers=c.unroll_layers
+        c.siglip, num_classes=c.vlm.width, dtype_mm=c.dtype, remat=c.remat, unroll_layers=c.unroll_layers,
+        conv_patch_embedding=c.reference_ops,
     )
     return llm, img
 

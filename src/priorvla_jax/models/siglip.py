@@ -83,6 +83,35 @@ class Encoder1DBlock(nn.Module):
         return x, None
 
 
+class PatchEmbedding(nn.Module):
+    """The patch convolution (kernel = stride = p, no padding) as one matmul over flattened patches.
+
+    images [B, H, W, 3] -> [B, H/p, W/p, width]. Parameters as `nn.Conv`'s (`kernel [p, p, 3, width]`, LeCun
+    normal; `bias [width]`, zeros), so checkpoints and fresh inits are unchanged. XLA's CPU backend runs this
+    convolution (and its kernel gradient) at a small fraction of its matmul rate (docs/training.md, profile);
+    `conv=True` keeps `nn.Conv`, the reference the equivalence tests compare against.
+    """
+
+    width: int
+    patch_size: int
+    conv: bool = False
+
+    @nn.compact
+    def __call__(self, image):
+        p = self.patch_size
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (p, p, image.shape[-1], self.width), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.width,), jnp.float32)
+        if self.conv:
+            y = jax.lax.conv_general_dilated(
+                image, kernel, (p, p), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC")
+            )
+            return y + bias
+        b, h, w, c = image.shape
+        # Axes: h / w the patch grid, p / q the pixel within a patch, c colour, D the width.
+        patches = image.reshape(b, h // p, p, w // p, p, c)
+        return jnp.einsum("bhpwqc,pqcD->bhwD", patches, kernel) + bias
+
+
 class Module(nn.Module):
     """images [B, H, W, 3] float in [-1, 1] -> tokens [B, (H/p)*(W/p), num_classes] in dtype_mm."""
 
@@ -91,6 +120,7 @@ class Module(nn.Module):
     dtype_mm: str = "float32"
     remat: Literal["none", "nothing_saveable", "dots_saveable"] = "nothing_saveable"
     unroll_layers: bool = False  # see gemma.Module.unroll_layers
+    conv_patch_embedding: bool = False  # the reference path of `PatchEmbedding`
 
     @nn.compact
     def __call__(self, image):
@@ -99,7 +129,7 @@ class Module(nn.Module):
         if image.ndim != 4 or image.shape[-1] != 3 or image.shape[1] % p or image.shape[2] % p:
             raise ValueError(f"SigLIP expects images [B, H, W, 3] with H, W multiples of {p}; got {image.shape}")
         image = jnp.asarray(image, jnp.float32)
-        x = nn.Conv(c.width, (p, p), strides=(p, p), padding="VALID", name="embedding", dtype=jnp.float32)(image)
+        x = PatchEmbedding(c.width, p, conv=self.conv_patch_embedding, name="embedding")(image)
         b, h, w, _ = x.shape
         x = x.reshape(b, h * w, c.width)
         posemb = self.param(

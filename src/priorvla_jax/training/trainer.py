@@ -254,7 +254,7 @@ def train(
     fsdp_min_size: arrays with at least this many elements are sharded over the FSDP axis.
     """
     exp_dir, replace = _check_exp_dir(config, resume=resume, overwrite=overwrite)
-    model = config.build_model()
+    model = config.build_train_model()
     mesh = sharding.make_mesh(config.fsdp_devices, devices)
     owns_source = source is None
     source = make_source(config) if owns_source else source

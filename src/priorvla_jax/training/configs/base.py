@@ -79,6 +79,10 @@ class TrainConfig:
     # while a step runs and read metrics lagged (finite check) or at log/save steps. False: the synchronous
     # loop (batch_at between steps, metrics read every step), kept for scripts/benchmark_training.py.
     pipelined_loop: bool = True
+    # The train step's layer loops unrolled (`Pi05Config.unroll_layers`; parameters and math unchanged). On the
+    # CPU at the sim / Meta-World widths the unrolled step is ~1.3x faster (docs/training.md); sampling keeps
+    # the scanned loops (at batch 1 they were as fast or faster), and so do the full-size configs (compile time).
+    unroll_train_layers: bool = False
 
     @property
     def base(self) -> Pi05Config:
@@ -86,6 +90,13 @@ class TrainConfig:
 
     def build_model(self):
         return specs.build_model(self.model)
+
+    def build_train_model(self):
+        """The model the train step runs: `build_model()`'s, with `unroll_train_layers` applied."""
+        if not self.unroll_train_layers:
+            return self.build_model()
+        base = dataclasses.replace(self.model.base, unroll_layers=True)
+        return specs.build_model(dataclasses.replace(self.model, base=base))
 
 
 # --- the registry ------------------------------------------------------------------------------------------

@@ -1,15 +1,15 @@
 """Meta-World (sim/metaworld/): the CPU-scale pretrain-then-adapt benchmark on held-out tasks.
 
 `pi05_mw_base`: pi0.5 ("pi05_mw") trained from scratch on scripted demos of the base's ML45 train tasks
-(sim/metaworld/tasks.BASE_TASKS) in Easy and Hard train-pool scenes (scripts/pretrain_mw_base.py); the
+(sim/metaworld/tasks.BASE_TASKS) in Easy and Hard train-pool scenes (scripts/metaworld/pretrain_base.py); the
 result ships in pretrained/pi05_mw_base/ (params/, assets/metaworld/norm_stats.json, made.json).
 `<variant>_mw` (one per model variant, listed in `MW_CONFIGS`): adapts that base on Easy demos of the ML45
 held-out test tasks (sim/metaworld/tasks.ml45_split()["test"]), all of them in one run with a prompt per task;
 the base's norm stats are reused, as a frozen Prior Expert expects the normalisation it was trained with.
 
-    python scripts/pretrain_mw_base.py          # demos, norm stats, pretraining, export (one run)
+    python scripts/metaworld/pretrain_base.py          # demos, norm stats, pretraining, export (one run)
     python scripts/quickstart.py                # priorvla_mw on 5 demos per held-out task, evaluated
-    python scripts/sim_benchmark.py             # the grid: every method x regime (docs/benchmark.md)
+    python scripts/grid.py             # the grid: every method x regime (docs/benchmark.md)
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ MW_CONFIGS = (
 )
 check_one_per_variant(MW_CONFIGS, "_mw")
 # Adaptation steps of every `<variant>_mw` config (the cosine decays over them) and of every regime of the
-# benchmark (sim/benchmark.py), the same for every method. Chosen on validation seeds by a rule fixed before
+# benchmark (grid.py), the same for every method. Chosen on validation seeds by a rule fixed before
 # the runs (docs/benchmark.md): 3000 steps beat 1500 for the headline pair on the 10-demo regime.
 MW_ADAPT_STEPS = 3000
 
@@ -94,6 +94,7 @@ def mw_base() -> TrainConfig:
         log_interval=100,
         save_interval=500,
         keep_period=None,
+        unroll_train_layers=True,  # ~1.3x faster train step on the CPU (configs/base.py, docs/training.md)
     )
 
 
@@ -112,6 +113,7 @@ def mw_adapt(name: str) -> TrainConfig:
         log_interval=50,
         save_interval=250,
         keep_period=None,
+        unroll_train_layers=True,  # ~1.3x faster train step on the CPU (configs/base.py, docs/training.md)
     )
 
 

@@ -1,12 +1,12 @@
 """Simulated ALOHA (sim/): the project's own pretrain-then-adapt benchmark, small enough for the CPU.
 
 1. `pi05_sim_base`: pi0.5 ("pi05_sim", 1.55M parameters) trained from scratch on Hard train-pool demos of
-   both tasks (scripts/pretrain_sim_base.py); the result ships in pretrained/pi05_sim_base/ (params/ and
+   both tasks (scripts/aloha/pretrain_base.py); the result ships in pretrained/pi05_sim_base/ (params/ and
    assets/trossen/norm_stats.json).
 2. `<variant>_sim`: adapts that base on a few Easy demos (the README main job runs `priorvla_sim`); the
    base's norm stats are reused, as a frozen Prior Expert expects the normalisation it was trained with.
 
-    python scripts/pretrain_sim_base.py                   # pi05_sim_base
+    python scripts/aloha/pretrain_base.py                   # pi05_sim_base
     python scripts/quickstart.py                          # priorvla_sim, the main job
     python train.py priorvla_no_sq_sim --exp-name run1    # an ablation on the same demos
 
@@ -41,7 +41,7 @@ SIM_ADAPT_DATA = "data/aloha_sim_easy_adapt"
 # them the same way in training and serving, so the model's resolution can change without re-simulating.
 SIM_DEMO_SIZE = (112, 112)
 SIM_DEMO_NOISE = 0.01  # rad, arm-joint noise on the executed commands of the pretraining demos
-# rad, the arm-joint noise in the demos' free-motion windows (sim/experts.py NOISE_WINDOWS); 0 = none.
+# rad, the arm-joint noise in the demos' free-motion windows (sim/aloha/experts.py NOISE_WINDOWS); 0 = none.
 SIM_DEMO_WINDOW_NOISE = 0.03
 # Actions executed per query (of H = 50) in the sim evaluation, chosen on train-pool validation seeds
 # (docs/sim.md), never on the evaluation seeds.
@@ -101,6 +101,7 @@ def sim_base() -> TrainConfig:
         log_interval=50,
         save_interval=250,
         keep_period=None,
+        unroll_train_layers=True,  # the Meta-World configs' reason (configs/base.py)
     )
 
 
@@ -118,6 +119,7 @@ def sim_adapt(name: str) -> TrainConfig:
         log_interval=25,
         save_interval=200,
         keep_period=None,
+        unroll_train_layers=True,  # the Meta-World configs' reason (configs/base.py)
     )
 
 
