@@ -5,6 +5,11 @@
                                                                # full size: compiled memory, no allocation
     python scripts/benchmark_training.py --loop                # the whole training loop on the sim demos:
                                                                # synchronous vs pipelined steps/s
+    python scripts/benchmark_training.py --base-config mw --batch 32 --paths
+                                                               # the CPU step: reference vs current code path,
+                                                               # GFLOP/s next to the fp32 matmul rate
+    python scripts/benchmark_training.py --loop --loop-configs pi05_mw_base priorvla_mw --loop-modes reference pipelined
+                                                               # the Meta-World loops, reference vs current step
 
 Loop: `trainer.train` on the real LeRobot pipeline (the pretraining demos, data/aloha_sim_hard_train, and
 their norm stats) for pi05_sim_base (batch 32) and priorvla_sim (batch 16, random init: only speed is
@@ -12,7 +17,11 @@ measured), once with `pipelined_loop=False` (batches built between steps, metric
 pipelined, alternating, steps/s over the steps after the first log window (compilation excluded).
 
 Step time: both train steps compiled, then timed alternately (median of repeats) on the same synthetic
-batch. Memory: ahead-of-time compilation of the full-size step on abstract inputs (`jax.eval_shape`
+batch. With `--paths` each model runs twice, on the reference code path (`Pi05Config.reference_ops`,
+scanned layers: the step before issue 44) and on the config's own, and a 2048 x 2048 float32 matmul is
+timed in the same rotation; achieved GFLOP/s = FLOPs / step time, the FLOPs from XLA's cost analysis of
+the step compiled with unrolled layers (the cost analysis counts a loop body once, so the scanned
+program's own count is 2-3x short). Memory: ahead-of-time compilation of the full-size step on abstract inputs (`jax.eval_shape`
 state, ShapeDtypeStruct batch; nothing is allocated) and XLA's memory analysis of the compiled program.
 A CPU compile only approximates GPU memory (different fusion, no GPU allocator, bfloat16 computed in
 float32): treat the figures as comparative. On the CPU it is compiled without XLA's CPU-only YNNPACK
@@ -23,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import statistics
 import time
 
@@ -68,6 +78,84 @@ def step_times(cfgs, batch: int, repeats: int) -> dict[str, list[float]]:
             jax.block_until_ready(metrics)
             times[name].append(time.perf_counter() - t0)
     return times
+
+
+def reference_path(cfg: config_lib.TrainConfig) -> config_lib.TrainConfig:
+    """The train step as it was before issue 44's CPU changes: the reference ops, scanned layers."""
+    base = dataclasses.replace(cfg.base, reference_ops=True)
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, base=base), unroll_train_layers=False)
+
+
+def step_flops(cfg: config_lib.TrainConfig, batch: int) -> float:
+    """FLOPs of one train step: XLA's cost analysis of the step compiled with unrolled layers (abstract
+    inputs, nothing allocated); the scanned program's count holds each loop body once."""
+    cfg = dataclasses.replace(cfg, unroll_train_layers=True)
+    model = cfg.build_train_model()
+    state, tx = trainer.init_state(cfg, model.param_shapes())
+    data = sources.SyntheticSource(cfg.base, batch, seed=0, num_examples=batch).batch_at(0)
+    spec = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), data)
+    cost = jax.jit(trainer.make_train_step(cfg, model, tx)).lower(state, spec).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+    return float(cost["flops"])
+
+
+MATMUL_N = 2048
+
+
+def path_step_times(cfgs: dict[str, config_lib.TrainConfig], batch: int, repeats: int) -> dict[str, list[float]]:
+    """{label: step times} of every config, plus "matmul": a MATMUL_N^2 float32 matmul timed in the same
+    rotation (so the machine's load is shared alike); each config starts from the same weights."""
+    runs = {}
+    params = {}
+    for label, cfg in cfgs.items():
+        key = cfg.name
+        if key not in params:
+            params[key] = jax.jit(cfg.build_model().init)(jax.random.key(0))
+        model = cfg.build_train_model()
+        state, tx = trainer.init_state(cfg, jax.tree.map(jnp.copy, params[key]))
+        step = jax.jit(trainer.make_train_step(cfg, model, tx), donate_argnums=0)
+        data = jax.tree.map(jnp.asarray, sources.SyntheticSource(cfg.base, batch, seed=0).batch_at(0))
+        state, metrics = step(state, data)  # compile + warm-up
+        jax.block_until_ready(metrics)
+        runs[label] = [step, state, data]
+    a = jax.random.normal(jax.random.key(0), (MATMUL_N, MATMUL_N), jnp.float32)
+    matmul = jax.jit(lambda x: x @ x)
+    matmul(a).block_until_ready()
+    times = {label: [] for label in [*runs, "matmul"]}
+    for _ in range(repeats):
+        for label, run in runs.items():
+            t0 = time.perf_counter()
+            run[1], metrics = run[0](run[1], run[2])
+            jax.block_until_ready(metrics)
+            times[label].append(time.perf_counter() - t0)
+        for _ in range(3):  # three matmuls (~0.1 s) per rotation
+            t0 = time.perf_counter()
+            matmul(a).block_until_ready()
+            times["matmul"].append(time.perf_counter() - t0)
+    return times
+
+
+def path_table(base_config: str, batch: int, repeats: int) -> dict:
+    """Reference vs current code path of both models' train steps, with GFLOP/s and the matmul rate."""
+    cfgs = {}
+    for variant, cfg in _configs(base_config, batch).items():
+        cfgs[f"{variant}/reference"] = reference_path(cfg)
+        cfgs[f"{variant}/current"] = cfg
+    flops = {label: step_flops(cfg, batch) for label, cfg in cfgs.items()}
+    times = path_step_times(cfgs, batch, repeats)
+    matmul_rate = 2 * MATMUL_N**3 / statistics.median(times.pop("matmul")) / 1e9
+    print(f"  fp32 matmul {MATMUL_N}x{MATMUL_N}: {matmul_rate:.1f} GFLOP/s (median, timed between the steps)")
+    out = {"matmul_gflops": matmul_rate, "steps": {}}
+    print(f"  {'step':<22} {'GFLOP':>7} {'ms':>8} {'GFLOP/s':>8} {'of matmul':>9} {'speed-up':>8}")
+    for label, ts in times.items():
+        med = statistics.median(ts)
+        rate = flops[label] / med / 1e9
+        ref = statistics.median(times[label.split("/")[0] + "/reference"])
+        out["steps"][label] = {"gflop": flops[label] / 1e9, "step_s": med, "gflops": rate, "of_matmul": rate / matmul_rate,
+                               "speedup_vs_reference": ref / med, "times_s": ts}
+        print(f"  {label:<22} {flops[label] / 1e9:7.2f} {med * 1e3:8.1f} {rate:8.1f} {rate / matmul_rate:9.1%} "
+              f"{ref / med:7.2f}x", flush=True)
+    return out
 
 
 # XLA's CPU backend (not the GPU's) fuses the elementwise work around matmuls into YNNPACK fusions, each of
@@ -127,44 +215,79 @@ def remat_table(base_config: str, batch: int, policies: tuple[str, ...], cpu_ynn
     return table
 
 
-def _loop_config(name: str, batch: int, steps: int, warmup: int, pipelined: bool, root: str, assets: str,
+def _loop_config(name: str, batch: int, steps: int, warmup: int, mode: str, root: str | None, assets: str | None,
                  workers: int | None, worker_type: str | None, tmp: str) -> config_lib.TrainConfig:
+    """mode: "sync" (synchronous loop), "pipelined" (the config's loop), "reference" (pipelined, on the
+    reference step path). root / assets: None keeps the config's own dataset and norm stats."""
     from priorvla_jax.data.lerobot_source import DatasetSpec
 
     cfg = config_lib.get_config(name)
+    if mode == "reference":
+        cfg = reference_path(cfg)
     loader = dataclasses.replace(cfg.loader, global_batch_size=batch)
     if workers is not None:
         loader = dataclasses.replace(loader, num_workers=workers)
     if worker_type is not None:
         loader = dataclasses.replace(loader, worker_type=worker_type)
-    data = dataclasses.replace(cfg.data, dataset=DatasetSpec(root=root), base_checkpoint_dir=None, assets_dir=assets)
-    return dataclasses.replace(cfg, data=data, loader=loader, pipelined_loop=pipelined, num_train_steps=warmup + steps,
-                               log_interval=warmup, save_interval=10**9, checkpoint_dir=tmp,
-                               exp_name=f"{'pipe' if pipelined else 'sync'}", ema_decay=cfg.ema_decay)
+    data = dataclasses.replace(cfg.data, base_checkpoint_dir=None)
+    if root is not None:
+        data = dataclasses.replace(data, dataset=DatasetSpec(root=root))
+    if assets is not None:
+        data = dataclasses.replace(data, assets_dir=assets)
+    return dataclasses.replace(cfg, data=data, loader=loader, pipelined_loop=mode != "sync", num_train_steps=warmup + steps,
+                               log_interval=warmup, save_interval=10**9, checkpoint_dir=tmp, exp_name=mode,
+                               ema_decay=cfg.ema_decay)
 
 
-LOOP_CONFIGS = {"pi05_sim_base": 32, "priorvla_sim": 16}
+# Batch per config; the sim pair reads the sim pretraining demos (the --loop-root default), the Meta-World
+# pair their own configs' datasets (the base's demos, the held-out tasks' Easy demos) unless --loop-root.
+LOOP_CONFIGS = {"pi05_sim_base": 32, "priorvla_sim": 16, "pi05_mw_base": 32, "priorvla_mw": 32}
+LOOP_MODES = ("sync", "pipelined", "reference")
 
 
-def loop_throughput(steps: int, warmup: int, repeats: int, root: str, assets: str, workers: int | None,
-                    worker_type: str | None, names: tuple[str, ...] = tuple(LOOP_CONFIGS)) -> dict:
-    """{config: {"sync": [steps/s], "pipelined": [steps/s]}} of whole training loops on the sim demos."""
+def _missing_data_message(cfg: config_lib.TrainConfig) -> str | None:
+    import pathlib
+
+    root = pathlib.Path(cfg.data.dataset.root) if cfg.data.dataset.root else None
+    if root is None or root.exists():
+        return None
+    how = {
+        "data/metaworld_base": "python scripts/metaworld/demos.py --root data/metaworld_base --modes easy hard "
+                               "--num-episodes 15 (the base's demos; scripts/metaworld/pretrain_base.py makes them too)",
+        "data/metaworld_heldout_easy": "python scripts/quickstart.py (its first stage writes the held-out tasks' Easy demos)",
+    }.get(str(root), "see docs/sim.md and docs/metaworld.md for the script that writes it")
+    return f"{cfg.name}: its dataset {root} is missing; make it with: {how}; or pass --loop-root"
+
+
+def loop_throughput(steps: int, warmup: int, repeats: int, root: str | None, assets: str | None, workers: int | None,
+                    worker_type: str | None, names: tuple[str, ...] = ("pi05_sim_base", "priorvla_sim"),
+                    modes: tuple[str, ...] = ("sync", "pipelined")) -> dict:
+    """{config: {mode: [steps/s]}} of whole training loops on real data, the modes alternating."""
     import tempfile
 
     out = {}
     for name in names:
         batch = LOOP_CONFIGS[name]
+        sim_root = root if root is not None or not name.endswith("_sim") else config_lib.SIM_PRETRAIN_DATA
+        sim_assets = assets if assets is not None or not name.endswith("_sim") else "assets/pi05_sim_base"
+        with tempfile.TemporaryDirectory() as tmp:
+            message = _missing_data_message(_loop_config(name, batch, steps, warmup, modes[0], sim_root, sim_assets,
+                                                         workers, worker_type, tmp))
+        if message:
+            print("  " + message)
+            out[name] = {"missing": message}
+            continue
         params = jax.jit(config_lib.get_config(name).build_model().init)(jax.random.key(0))
-        out[name] = {"sync": [], "pipelined": []}
+        out[name] = {mode: [] for mode in modes}
         for _ in range(repeats):
-            for pipelined in (False, True):
+            for mode in modes:
                 with tempfile.TemporaryDirectory() as tmp:
-                    cfg = _loop_config(name, batch, steps, warmup, pipelined, root, assets, workers, worker_type, tmp)
+                    cfg = _loop_config(name, batch, steps, warmup, mode, sim_root, sim_assets, workers, worker_type, tmp)
                     # A copy per run: the step donates the state, and with it the arrays it started from.
                     res = trainer.train(cfg, params=jax.tree.map(jnp.copy, params), progress=False, overwrite=True)
                 rate = res["metrics"][-1]["steps_per_s"]
-                out[name]["pipelined" if pipelined else "sync"].append(rate)
-                print(f"  {name:<14} batch {batch:>2} {'pipelined' if pipelined else 'sync':<9} {rate:6.3f} steps/s")
+                out[name][mode].append(rate)
+                print(f"  {name:<14} batch {batch:>2} {mode:<9} {rate:6.3f} steps/s", flush=True)
     return out
 
 
@@ -177,13 +300,15 @@ def main(
     loop: bool = False,
     loop_steps: int = 30,
     loop_warmup: int = 5,
-    loop_root: str = config_lib.SIM_PRETRAIN_DATA,
-    loop_assets: str = "assets/pi05_sim_base",
+    loop_root: str | None = None,
+    loop_assets: str | None = None,
     loop_workers: int | None = None,
     loop_worker_type: str | None = None,
-    loop_configs: tuple[str, ...] = tuple(LOOP_CONFIGS),
+    loop_configs: tuple[str, ...] = ("pi05_sim_base", "priorvla_sim"),
+    loop_modes: tuple[str, ...] = ("sync", "pipelined"),
     remat: tuple[str, ...] = (),
     cpu_ynn_fusion: bool = False,
+    paths: bool = False,
 ) -> None:
     """Benchmark: one training step of PriorVLA vs pi0.5 full fine-tuning, side by side in one process.
 
@@ -196,28 +321,38 @@ def main(
         loop: benchmark the whole training loop on the sim demos instead (synchronous vs pipelined).
         loop_steps: timed steps per loop run (after the warm-up window).
         loop_warmup: steps of the first log window (compilation), not timed.
-        loop_root: the LeRobot dataset the loops read.
-        loop_assets: the folder with that dataset's `trossen/norm_stats.json`.
+        loop_root: the LeRobot dataset the loops read (default: the sim pretraining demos for the sim configs,
+          each Meta-World config's own dataset).
+        loop_assets: the folder with that dataset's norm stats (default: as loop_root's).
         loop_workers: loader workers (default: the configs').
         loop_worker_type: "thread" or "process" (default: the configs').
-        loop_configs: which of pi05_sim_base (batch 32) and priorvla_sim (batch 16) to run.
+        loop_configs: which of pi05_sim_base (batch 32), priorvla_sim (batch 16), pi05_mw_base (32) and
+          priorvla_mw (32) to run.
+        loop_modes: which loops, alternating: "sync", "pipelined" (the config's own), "reference" (pipelined,
+          on the reference step path: the step before issue 44).
         remat: with memory_only, compile both models under each of these remat policies ("none",
           "nothing_saveable", "dots_saveable"; every tower) instead of the configs' own, and print the table.
         cpu_ynn_fusion: with memory_only on the CPU, keep XLA's CPU YNNPACK fusions in the compiled program
           (off by default: a CPU-only fusion that inflates the estimate, see `CPU_NO_YNN_FUSION`).
+        paths: time each model's step on the reference and the current code path, with achieved GFLOP/s
+          next to the fp32 matmul rate measured in the same rotation.
     """
     if loop:
-        import os
-
         print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+        unknown = set(loop_modes) - set(LOOP_MODES) or set(loop_configs) - set(LOOP_CONFIGS)
+        if unknown:
+            raise ValueError(f"unknown loop modes or configs {sorted(unknown)}; modes {LOOP_MODES}, configs {tuple(LOOP_CONFIGS)}")
         rates = loop_throughput(loop_steps, loop_warmup, repeats, loop_root, loop_assets, loop_workers, loop_worker_type,
-                                loop_configs)
+                                loop_configs, loop_modes)
         result = {"loop_steps_per_s": rates, "workers": loop_workers, "worker_type": loop_worker_type,
                   "xla_flags": os.environ.get("XLA_FLAGS", "")}
         for name, r in rates.items():
-            ratio = statistics.median(r["pipelined"]) / statistics.median(r["sync"])
-            result.setdefault("ratio", {})[name] = ratio
-            print(f"  {name}: pipelined / synchronous steps/s = {ratio:.2f}")
+            if "missing" in r:
+                continue
+            for mode in (m for m in ("sync", "reference") if m in r and "pipelined" in r):
+                ratio = statistics.median(r["pipelined"]) / statistics.median(r[mode])
+                result.setdefault("ratio", {}).setdefault(name, {})[f"pipelined/{mode}"] = ratio
+                print(f"  {name}: pipelined / {mode} steps/s = {ratio:.2f}")
         if json_out:
             with open(json_out, "w") as f:
                 json.dump(result, f, indent=2)
@@ -228,6 +363,14 @@ def main(
             with open(json_out, "w") as f:
                 json.dump({"base_config": base_config, "batch": batch, "cpu_ynn_fusion": cpu_ynn_fusion, "remat": table},
                           f, indent=2)
+        return
+    if paths:
+        print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), configs *_{base_config}, batch {batch}, "
+              f"GLIBC_TUNABLES={os.environ.get('GLIBC_TUNABLES', '')!r}, XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+        table = path_table(base_config, batch, repeats)
+        if json_out:
+            with open(json_out, "w") as f:
+                json.dump({"base_config": base_config, "batch": batch, **table}, f, indent=2)
         return
     cfgs = _configs(base_config, batch)
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), configs *_{base_config}, batch {batch}")
@@ -259,5 +402,8 @@ def main(
 
 if __name__ == "__main__":
     from priorvla_jax.errors import run_cli
+    from priorvla_jax.training.host_memory import reexec_with_huge_pages
+
+    reexec_with_huge_pages()  # as train.py: the step times are those of the entry points
 
     run_cli(main, prog="benchmark_training.py")

@@ -71,7 +71,7 @@ def main(config_name: str = CONFIG, demos_per_task: int = 5, steps: int = STEPS,
     base = bench.base_path
     if not (base / "params").is_dir():
         raise FileNotFoundError(f"the pretrained Meta-World base was looked for at {base}/params; it ships with the "
-                                f"repository (make it anew with scripts/pretrain_mw_base.py)")
+                                f"repository (make it anew with scripts/metaworld/pretrain_base.py)")
     t0 = time.perf_counter()
     per_task = bench.seeds_per_task(episodes)
     ran = per_task * len(bench.tasks)

@@ -52,16 +52,16 @@ ENTRY_POINTS: dict[str, str | None] = {
     "scripts/benchmark_model.py": None,
     "scripts/benchmark_serving.py": None,
     "scripts/benchmark_training.py": None,
-    "scripts/eval_libero.py": None,
-    "scripts/expert_success.py": None,
-    "scripts/generate_demos.py": None,
-    "scripts/generate_takeover_demos.py": None,
-    "scripts/libero_demos.py": None,
-    "scripts/metaworld_demos.py": None,
-    "scripts/metaworld_expert_success.py": None,
-    "scripts/pretrain_mw_base.py": None,
-    "scripts/pretrain_sim_base.py": None,
-    "scripts/probe_sim_policy.py": None,
+    "scripts/libero/evaluate.py": None,
+    "scripts/aloha/expert_success.py": None,
+    "scripts/aloha/demos.py": None,
+    "scripts/aloha/takeover_demos.py": None,
+    "scripts/libero/demos.py": None,
+    "scripts/metaworld/demos.py": None,
+    "scripts/metaworld/expert_success.py": None,
+    "scripts/metaworld/pretrain_base.py": None,
+    "scripts/aloha/pretrain_base.py": None,
+    "scripts/aloha/probe_policy.py": None,
     "scripts/quickstart.py": None,
     "scripts/render_mask.py": None,
     "scripts/grid.py": None,
@@ -102,7 +102,7 @@ def documented_entry_points() -> dict[str, list[str]]:
 
 def repository_entry_points() -> set[str]:
     """The scripts a user can run (top level, scripts/, examples/) and the modules with a `__main__` block."""
-    scripts = {p for pattern in ("*.py", "scripts/*.py", "examples/*.py") for p in REPO_ROOT.glob(pattern)}
+    scripts = {p for pattern in ("*.py", "scripts/*.py", "scripts/*/*.py", "examples/*.py") for p in REPO_ROOT.glob(pattern)}
     modules = {
         ".".join(p.relative_to(root).with_suffix("").parts)
         for root in (REPO_ROOT / "src", REPO_ROOT)
@@ -365,7 +365,7 @@ def test_every_documented_flag_is_listed_by_its_entry_point(help_results):
 
 @pytest.fixture(scope="module")
 def aloha_dataset(outside, lerobot_writer) -> pathlib.Path:
-    """Two short episodes in generate_demos.py's layout, at priorvla_tiny's default root under `outside`."""
+    """Two short episodes in scripts/aloha/demos.py's layout, at priorvla_tiny's default root under `outside`."""
     rng = np.random.default_rng(0)
     features = {
         **{f"observation.images.{c}": {"dtype": "image", "shape": (32, 32, 3), "names": ["height", "width", "channels"]}

@@ -2,7 +2,7 @@
 (`priorvla_jax.sim.aloha.demos.generate`; its arguments are the flags): successful episodes only, resumable
 through `<root>.staging/`.
 
-    python scripts/generate_demos.py --root data/aloha_sim_hard_train --tasks transfer_cube insertion \
+    python scripts/aloha/demos.py --root data/aloha_sim_hard_train --tasks transfer_cube insertion \
         --mode hard --num-episodes 50 --height 224 --width 224
 """
 
@@ -12,4 +12,4 @@ if __name__ == "__main__":
     from priorvla_jax.errors import run_cli
     from priorvla_jax.sim.aloha import demos
 
-    run_cli(demos.generate, prog="generate_demos.py")
+    run_cli(demos.generate, prog="aloha/demos.py")

@@ -1,9 +1,9 @@
 """Success rate of the scripted experts (no rendering), per task x mode, with 95% Wilson intervals.
 
-    python scripts/expert_success.py --num-seeds 50
-    python scripts/expert_success.py --modes hard --pool eval --start-seed 10000
-    python scripts/expert_success.py --noise 0.02          # noise-injected demos (as pretraining records them)
-    python scripts/expert_success.py --noise 0.01 --window-noise 0.03   # and more in the free-motion windows
+    python scripts/aloha/expert_success.py --num-seeds 50
+    python scripts/aloha/expert_success.py --modes hard --pool eval --start-seed 10000
+    python scripts/aloha/expert_success.py --noise 0.02          # noise-injected demos (as pretraining records them)
+    python scripts/aloha/expert_success.py --noise 0.01 --window-noise 0.03   # and more in the free-motion windows
 """
 
 from __future__ import annotations
@@ -56,4 +56,4 @@ def main(
 if __name__ == "__main__":
     from priorvla_jax.errors import run_cli
 
-    run_cli(main, prog="expert_success.py")
+    run_cli(main, prog="aloha/expert_success.py")

@@ -12,9 +12,9 @@
 5. export of the last checkpoint to pretrained/pi05_sim_base/: params/ (float32 Orbax, openpi's layout),
    assets/trossen/norm_stats.json and made.json (the recipe, the demo seeds and the final loss).
 
-    python scripts/pretrain_sim_base.py [--episodes-per-task 100] [--steps 4500]
-    python scripts/pretrain_sim_base.py --export-only     # export the last checkpoint of a run in progress
-    python scripts/pretrain_sim_base.py --init-from pretrained/pi05_sim_base --dataset-root data/aloha_sim_takeover \
+    python scripts/aloha/pretrain_base.py [--episodes-per-task 100] [--steps 4500]
+    python scripts/aloha/pretrain_base.py --export-only     # export the last checkpoint of a run in progress
+    python scripts/aloha/pretrain_base.py --init-from pretrained/pi05_sim_base --dataset-root data/aloha_sim_takeover \
         --exp-name takeover --steps 6000 --peak-lr 2e-4   # a new phase on an existing dataset (expert takeovers)
 
 Evaluate the export with serve_policy.py + scripts/evaluate.py (docs/sim.md gives the commands).
@@ -149,7 +149,7 @@ def main(
         window_noise: the demos' noise in the free-motion windows (rad; default: config SIM_DEMO_WINDOW_NOISE).
         init_from: start the run from these weights (a folder holding params/: an export, or a run's step
             folder) on the dataset already at dataset_root (e.g. demos + expert takeovers written by
-            scripts/generate_takeover_demos.py): no demos are generated and no vision stage runs; the norm
+            scripts/aloha/takeover_demos.py): no demos are generated and no vision stage runs; the norm
             stats are the init's (its assets/) unless assets_dir holds some; the cosine spans `steps`.
         peak_lr: the schedule's peak learning rate (default: the config's).
         warmup_steps: the schedule's warm-up (default: the config's).
@@ -179,7 +179,7 @@ def main(
                                     f"step folder under {checkpoint_dir})")
         if not (root / "meta" / "info.json").is_file():
             raise FileNotFoundError(f"--init-from trains on an existing dataset, and there is none at {root} "
-                                    f"(write one with scripts/generate_takeover_demos.py or generate_demos.py)")
+                                    f"(write one with scripts/aloha/takeover_demos.py or generate_demos.py)")
         config = dataclasses.replace(
             config, weights=dataclasses.replace(config.weights, source="checkpoint", path=str(init / "params")))
     schedule = {k: v for k, v in (("peak_lr", peak_lr), ("warmup_steps", warmup_steps)) if v is not None}
@@ -247,9 +247,9 @@ def main(
     made = {
         "config": config.name,
         "model": dataclasses.asdict(config.base),
-        "recipe": ("pi0.5 continued from other weights (scripts/pretrain_sim_base.py --init-from; see continued_from)"
+        "recipe": ("pi0.5 continued from other weights (scripts/aloha/pretrain_base.py --init-from; see continued_from)"
                    if continued_file(exp).is_file() else
-                   "pi0.5 from random init, full training (scripts/pretrain_sim_base.py)"),
+                   "pi0.5 from random init, full training (scripts/aloha/pretrain_base.py)"),
         "data": data_record(root, info, (h, w)),
         "discrete_state_input": config.data.discrete_state_input,
         "hardware": hardware(),
@@ -288,4 +288,4 @@ def main(
 if __name__ == "__main__":
     from priorvla_jax.errors import run_cli
 
-    run_cli(main, prog="pretrain_sim_base.py")
+    run_cli(main, prog="aloha/pretrain_base.py")

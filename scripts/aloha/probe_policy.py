@@ -1,7 +1,7 @@
 """Open-loop probes of a served sim policy on scripted-expert episodes: does it imitate, and does it look?
 
     python serve_policy.py --config pi05_sim_base --checkpoint pretrained/pi05_sim_base --param-dtype float32 --port 8011
-    python scripts/probe_sim_policy.py --port 8011 --task transfer_cube --mode hard
+    python scripts/aloha/probe_policy.py --port 8011 --task transfer_cube --mode hard
 
 Three numbers per (task, mode), on the expert's episodes of `seeds` (train-pool appearances in Hard):
 - chunk error: mean |predicted chunk - the expert's next H actions| over queries every 25 steps, beside the
@@ -156,4 +156,4 @@ def main(config: ProbeConfig) -> None:
 if __name__ == "__main__":
     from priorvla_jax.errors import run_cli
 
-    run_cli(ProbeConfig, prog="probe_sim_policy.py", then=main)
+    run_cli(ProbeConfig, prog="aloha/probe_policy.py", then=main)

@@ -3,7 +3,7 @@ arguments are the flags): the policy drives, the scripted expert is re-planned f
 each switch step and finishes; the successful takeovers (the expert's part) become a LeRobot v3.0 dataset,
 after the base's demos with --with-demos. Resumable through `<root>.staging/`.
 
-    python scripts/generate_takeover_demos.py --root data/aloha_sim_takeover \
+    python scripts/aloha/takeover_demos.py --root data/aloha_sim_takeover \
         --checkpoint pretrained/pi05_sim_base --with-demos data/aloha_sim_hard_train --seeds-per-task 40
 """
 
@@ -13,4 +13,4 @@ if __name__ == "__main__":
     from priorvla_jax.errors import run_cli
     from priorvla_jax.sim.aloha import takeover_demos
 
-    run_cli(takeover_demos.generate, prog="generate_takeover_demos.py")
+    run_cli(takeover_demos.generate, prog="aloha/takeover_demos.py")

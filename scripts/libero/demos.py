@@ -9,8 +9,8 @@ sent at 224). `--init-states benchmark --start-trial N --allow-eval-states` reco
 states instead; `--resolution 64 --image-size 64 --no-antialias` is a cheap CPU run whose images are not
 evaluation's. A bad flag is one message (`--debug`: its traceback).
 
-    python scripts/libero_demos.py --root data/libero_object_demos --suite libero_object --num-episodes 10
-    python scripts/libero_demos.py --root data/libero_spatial_demos --suite libero_spatial --tasks 0 1 2 \
+    python scripts/libero/demos.py --root data/libero_object_demos --suite libero_object --num-episodes 10
+    python scripts/libero/demos.py --root data/libero_spatial_demos --suite libero_spatial --tasks 0 1 2 \
         --num-episodes 5 --workers 2
 
 Train on it with e.g. `python train.py priorvla_libero_object --data.dataset.root data/libero_object_demos`
@@ -23,4 +23,4 @@ if __name__ == "__main__":
     from priorvla_jax.errors import run_cli
     from priorvla_jax.sim.libero import demos
 
-    run_cli(demos.generate, prog="libero_demos.py")
+    run_cli(demos.generate, prog="libero/demos.py")

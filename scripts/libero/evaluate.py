@@ -3,8 +3,8 @@
 
 Start a policy server (ours with a LIBERO config, or openpi's), then e.g.
 
-    python scripts/eval_libero.py --suite libero_spatial --num-trials 50 --port 8000 --out-dir eval/libero_spatial
-    python scripts/eval_libero.py --suite libero_object_swap --tasks 0 1 2 --num-trials 10 --save-videos
+    python scripts/libero/evaluate.py --suite libero_spatial --num-trials 50 --port 8000 --out-dir eval/libero_spatial
+    python scripts/libero/evaluate.py --suite libero_object_swap --tasks 0 1 2 --num-trials 10 --save-videos
 
 Resumable: rerun the same command and finished episodes are skipped. See docs/libero.md.
 """
@@ -29,4 +29,4 @@ def main(config: LiberoEvalConfig) -> None:
 if __name__ == "__main__":
     from priorvla_jax.errors import run_cli
 
-    run_cli(LiberoEvalConfig, prog="eval_libero.py", then=main)
+    run_cli(LiberoEvalConfig, prog="libero/evaluate.py", then=main)

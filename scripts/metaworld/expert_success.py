@@ -4,8 +4,8 @@ Wilson intervals and the mean steps to the first success; writes a JSON table.
 Hard scenes change appearance only (tests/sim/test_metaworld_env.py checks that Easy and Hard run the same
 physics), so without cameras the experts' success is the same in every mode and pool; run it once.
 
-    python scripts/metaworld_expert_success.py --num-seeds 50 --out docs/metaworld_expert_success.json
-    python scripts/metaworld_expert_success.py --tasks drawer-open door-open --noise 0.1
+    python scripts/metaworld/expert_success.py --num-seeds 50 --out docs/metaworld_expert_success.json
+    python scripts/metaworld/expert_success.py --tasks drawer-open door-open --noise 0.1
 """
 
 from __future__ import annotations
@@ -61,4 +61,4 @@ def main(
 if __name__ == "__main__":
     from priorvla_jax.errors import run_cli
 
-    run_cli(main, prog="metaworld_expert_success.py")
+    run_cli(main, prog="metaworld/expert_success.py")

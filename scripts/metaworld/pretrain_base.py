@@ -10,8 +10,8 @@
    norm_stats.json and made.json (the recipe, the demo seeds, the final loss and the evaluation settings
    that scripts/evaluate.py reads).
 
-    python scripts/pretrain_mw_base.py [--steps 6000] [--demos-per-mode 15]
-    python scripts/pretrain_mw_base.py --export-only      # export the last checkpoint of a run in progress
+    python scripts/metaworld/pretrain_base.py [--steps 6000] [--demos-per-mode 15]
+    python scripts/metaworld/pretrain_base.py --export-only      # export the last checkpoint of a run in progress
 """
 
 from __future__ import annotations
@@ -130,7 +130,7 @@ def main(
     made = {
         "config": config.name,
         "model": dataclasses.asdict(config.base),
-        "recipe": "pi0.5 from random init, full training (scripts/pretrain_mw_base.py)",
+        "recipe": "pi0.5 from random init, full training (scripts/metaworld/pretrain_base.py)",
         "tasks": list(mw_tasks.BASE_TASKS),
         "data": {"root": str(root), "episodes": info["total_episodes"], "frames": info["total_frames"], **settings},
         "discrete_state_input": config.data.discrete_state_input,
@@ -157,4 +157,4 @@ if __name__ == "__main__":
     from priorvla_jax.training.host_memory import reexec_with_huge_pages
 
     reexec_with_huge_pages()
-    run_cli(main, prog="pretrain_mw_base.py")
+    run_cli(main, prog="metaworld/pretrain_base.py")

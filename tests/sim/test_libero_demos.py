@@ -161,13 +161,13 @@ def test_the_script_refuses_benchmark_states_in_one_line(stub_sim, tmp_path, mon
     import pathlib
     import sys
 
-    script = pathlib.Path(__file__).parents[2] / "scripts" / "libero_demos.py"
+    script = pathlib.Path(__file__).parents[2] / "scripts" / "libero" / "demos.py"
     monkeypatch.setattr(sys, "argv", [str(script), "--root", str(tmp_path / "ds"), "--init-states", "benchmark"])
     with pytest.raises(SystemExit) as exit_info:
         runpy.run_path(str(script), run_name="__main__")
     assert exit_info.value.code == 1
     err = capsys.readouterr().err
-    assert err.startswith("libero_demos.py: error: --init-states benchmark: initial states 0..19 ")
+    assert err.startswith("libero/demos.py: error: --init-states benchmark: initial states 0..19 ")
     assert "pass --allow-eval-states" in err.splitlines()[0] and "Traceback" not in err
 
 

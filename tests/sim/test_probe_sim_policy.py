@@ -1,9 +1,9 @@
-"""scripts/probe_sim_policy.py against stub servers whose answers are known: the scripted expert's own
+"""scripts/aloha/probe_policy.py against stub servers whose answers are known: the scripted expert's own
 chunks (every probe at its ideal) and holding the current joints."""
 
 import numpy as np
 
-from scripts import probe_sim_policy as probe_lib
+from scripts.aloha import probe_policy as probe_lib
 
 SEEDS = (5000, 5001)
 H = 50

@@ -15,7 +15,7 @@ def test_pretrain_script_exports_a_servable_base_that_priorvla_loads(tmp_path):
     from priorvla_jax.serving.policy import Policy
     from priorvla_jax.training import config as config_lib
     from priorvla_jax.training.vision_stage import VisionStageConfig
-    from scripts import pretrain_sim_base
+    from scripts.aloha import pretrain_base as pretrain_sim_base
 
     vision = VisionStageConfig(scenes_per_task=2, views_per_scene=2, steps=2, batch_size=4)
     with pytest.raises(ValueError, match="warm-up .500 steps. must end before the cosine"):

@@ -97,7 +97,7 @@ def generate(
     Args:
       root: dataset folder to write.
       checkpoint: the policy whose episodes the expert takes over (a folder with params/ and assets/, e.g.
-        an export of scripts/pretrain_sim_base.py).
+        an export of scripts/aloha/pretrain_base.py).
       config_name: the policy's config.
       tasks: any of takeover.TASKS.
       seeds_per_task: seeds the policy drives per task (each gives up to len(switches) takeovers).
@@ -135,7 +135,7 @@ def generate(
     ckpt = pathlib.Path(checkpoint)
     if not (ckpt / "params").is_dir():
         raise FileNotFoundError(f"no policy at {ckpt}: expected {ckpt / 'params'} (an export of "
-                                f"scripts/pretrain_sim_base.py, or a training checkpoint's step folder)")
+                                f"scripts/aloha/pretrain_base.py, or a training checkpoint's step folder)")
     demo_files = []
     if with_demos is not None:
         demo_staging = demo_writer.staging_dir(pathlib.Path(with_demos))

@@ -127,7 +127,7 @@ def _trials(init_states: str, start_trial: int, max_attempts: int, allow_eval_st
     if not allow_eval_states:
         raise DemoSettingsError(
             f"--init-states benchmark: initial states {trials[0]}..{trials[-1]} are among the 0-49 the evaluation "
-            "runs (scripts/eval_libero.py), so a policy trained on them is scored on its training scenes; pass "
+            "runs (scripts/libero/evaluate.py), so a policy trained on them is scored on its training scenes; pass "
             "--allow-eval-states to use them anyway, or use --init-states fresh (new placements, the default)")
     return trials
 
