@@ -1,5 +1,6 @@
 """The CPU speed-ups of the train step (issue 44: the patch embedding as a matmul, the GeGLU's hand-written
-backward, unrolled layer loops) keep the math: trained side by side on one fixed batch, the new step and the
+backward, weight gradients with the input first, the attention logits in token-major order, unrolled layer
+loops) keep the math: trained side by side on one fixed batch, the new step and the
 reference step (`Pi05Config.reference_ops`, scanned layers: the code before them) give the same losses,
 gradients and parameters within float32 tolerance, for pi0.5 full fine-tuning and PriorVLA (frozen towers)."""
 
@@ -11,6 +12,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from priorvla_jax.models import lora, siglip
 from priorvla_jax.models.observation import Observation
@@ -112,3 +114,20 @@ def test_geglu_and_its_gradient_equal_autodiff_of_nn_gelu():
     _, vjp_ref = jax.vjp(ref, gate, up)
     for got, want in zip(vjp_new(cot), vjp_ref(cot), strict=True):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("eqn, x_shape, w_shape", [
+    ("btd,df->btf", (2, 5, 8), (8, 12)),
+    ("BTD,NDH->BTNH", (2, 5, 8), (3, 8, 4)),
+    ("BSD,CKDH->CBSKH", (2, 5, 8), (2, 1, 8, 4)),
+    ("BTNH,NHD->BTD", (2, 5, 3, 4), (3, 4, 8)),
+])
+def test_einsum_with_x_first_weight_gradient_equals_autodiff(eqn, x_shape, w_shape):
+    x = jax.random.normal(jax.random.key(0), x_shape)
+    w = jax.random.normal(jax.random.key(1), w_shape)
+    y, vjp_new = jax.vjp(lambda a, b: lora.einsum(eqn, a, b), x, w)
+    want, vjp_ref = jax.vjp(lambda a, b: jnp.einsum(eqn, a, b), x, w)
+    np.testing.assert_array_equal(y, want)
+    cot = jax.random.normal(jax.random.key(2), y.shape)
+    for got, ref in zip(vjp_new(cot), vjp_ref(cot), strict=True):
+        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5)

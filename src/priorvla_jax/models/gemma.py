@@ -148,6 +148,7 @@ class Attention(nn.Module):
     """Joint attention over all present experts' tokens, each projected with its own expert's weights."""
 
     configs: Sequence[Config | None]
+    reference_ops: bool = False  # see Module.reference_ops
 
     @nn.compact
     def __call__(self, xs, positions, attn_mask, kv_cache: KVCache | None):
@@ -171,6 +172,7 @@ class Attention(nn.Module):
                     shape=(3, c.num_heads, c.width, c.head_dim),
                     init_fn=nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch_axis=(0, 1)),
                     lora=lora,
+                    reference_ops=self.reference_ops,
                     name="qkv_einsum" + expert_suffix(i),
                 )("BTD,SNDH->SBTNH", x)
                 q, k, v = qkv[0], qkv[1], qkv[2]
@@ -179,12 +181,14 @@ class Attention(nn.Module):
                     shape=(c.num_heads, c.width, c.head_dim),
                     init_fn=nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch_axis=(0,)),
                     lora=lora,
+                    reference_ops=self.reference_ops,
                     name="q_einsum" + expert_suffix(i),
                 )("BTD,NDH->BTNH", x)
                 kv = lora_lib.Einsum(
                     shape=(2, c.num_kv_heads, c.width, c.head_dim),
                     init_fn=nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch_axis=(0, 1)),
                     lora=lora,
+                    reference_ops=self.reference_ops,
                     name="kv_einsum" + expert_suffix(i),
                 )("BSD,CKDH->CBSKH", x)
                 k, v = kv[0], kv[1]
@@ -205,11 +209,22 @@ class Attention(nn.Module):
 
         groups = head.num_heads // head.num_kv_heads
         q = q.reshape(*q.shape[:2], head.num_kv_heads, groups, head.head_dim)
-        logits = jnp.einsum("BTKGH,BSKH->BKGTS", q, k, preferred_element_type=jnp.float32)
-        logits = jnp.where(attn_mask[:, None, None, :, :], logits, MASKED_LOGIT)
-        probs = jax.nn.softmax(logits, axis=-1).astype(dtype)
-        self.sow("intermediates", "attn_probs", probs)  # a no-op unless "intermediates" is mutable
-        encoded = jnp.einsum("BKGTS,BSKH->BTKGH", probs, v)
+        if self.reference_ops:
+            logits = jnp.einsum("BTKGH,BSKH->BKGTS", q, k, preferred_element_type=jnp.float32)
+            logits = jnp.where(attn_mask[:, None, None, :, :], logits, MASKED_LOGIT)
+            probs = jax.nn.softmax(logits, axis=-1).astype(dtype)
+            self.sow("intermediates", "attn_probs", probs)  # a no-op unless "intermediates" is mutable
+            encoded = jnp.einsum("BKGTS,BSKH->BTKGH", probs, v)
+        else:
+            # Query tokens and the heads of a group side by side ([B, K, T, G, S]): with one key/value head
+            # (every config here) q, the logits and the encoded values keep the token-major layout of the
+            # projections, where the [B, K, G, T, S] order made XLA transpose each of them (and their
+            # gradients) around the two attention matmuls.
+            logits = jnp.einsum("BTKGH,BSKH->BKTGS", q, k, preferred_element_type=jnp.float32)
+            logits = jnp.where(attn_mask[:, None, :, None, :], logits, MASKED_LOGIT)
+            probs = jax.nn.softmax(logits, axis=-1).astype(dtype)
+            self.sow("intermediates", "attn_probs", jnp.swapaxes(probs, 2, 3))  # [B, K, G, T, S] as documented
+            encoded = jnp.einsum("BKTGS,BSKH->BTKGH", probs, v)
         encoded = encoded.reshape(*encoded.shape[:2], head.num_heads, head.head_dim)
 
         outs: list = [None] * len(xs)
@@ -220,6 +235,7 @@ class Attention(nn.Module):
                 shape=(c.num_heads, c.head_dim, c.width),
                 init_fn=nn.initializers.lecun_normal(in_axis=(-3, -2), out_axis=-1),
                 lora=c.lora("attn"),
+                reference_ops=self.reference_ops,
                 name="attn_vec_einsum" + expert_suffix(i),
             )("BTNH,NHD->BTD", encoded[:, start:end])
             start = end
@@ -241,7 +257,7 @@ class Block(nn.Module):
                 x, adarms_cond[i]
             )
             normed.append(y), gates.append(gate)
-        attn_out, kv_cache = Attention(self.configs, name="attn")(normed, positions, attn_mask, kv_cache)
+        attn_out, kv_cache = Attention(self.configs, self.reference_ops, name="attn")(normed, positions, attn_mask, kv_cache)
         xs = [_gated_residual(x, y, g) for x, y, g in zip(xs, attn_out, gates, strict=True)]
 
         ffw_out, gates = [], []
@@ -250,7 +266,7 @@ class Block(nn.Module):
             if x is not None:
                 y, gate = RMSNorm(name="pre_ffw_norm" + expert_suffix(i))(x, adarms_cond[i])
                 y = lora_lib.FeedForward(
-                    c.width, c.mlp_dim, lora=c.lora("ffn"), autodiff_gelu=self.reference_ops, name="mlp" + expert_suffix(i)
+                    c.width, c.mlp_dim, lora=c.lora("ffn"), reference_ops=self.reference_ops, name="mlp" + expert_suffix(i)
                 )(y)
             ffw_out.append(y), gates.append(gate)
         xs = [_gated_residual(x, y, g) for x, y, g in zip(xs, ffw_out, gates, strict=True)]
@@ -276,8 +292,9 @@ class Module(nn.Module):
     # need the unrolled program; the CPU configs train unrolled (TrainConfig.unroll_train_layers), the
     # rest keep the loop (faster compiles).
     unroll_layers: bool = False
-    # The GeGLU through autodiff of `nn.gelu` instead of `lora.geglu`'s hand-written backward (same math;
-    # the equivalence tests' reference).
+    # The ops the CPU speed-ups replaced (same math; the equivalence tests' reference): the GeGLU through
+    # autodiff of `nn.gelu` instead of `lora.geglu`'s hand-written backward, the attention logits in
+    # [B, K, G, T, S] order instead of [B, K, T, G, S].
     reference_ops: bool = False
 
     def setup(self):

@@ -8,6 +8,7 @@ A LoRA weight of shape `[..., d_in, d_out]` gets `lora_a [..., d_in, rank]` and 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 
@@ -64,12 +65,13 @@ class Einsum(nn.Module):
     shape: tuple[int, ...]
     init_fn: nn.initializers.Initializer = nn.initializers.zeros
     lora: LoRAConfig | None = None
+    reference_ops: bool = False  # autodiff's weight gradient instead of `einsum`'s (same math)
 
     @nn.compact
     def __call__(self, eqn: str, x):
         dtype = x.dtype
         w = self.param("w", self.init_fn, self.shape)
-        y = jnp.einsum(eqn, x, w.astype(dtype))
+        y = (jnp.einsum if self.reference_ops else einsum)(eqn, x, w.astype(dtype))
         if self.lora is not None:
             shape_a = (*self.shape[:-1], self.lora.rank)
             shape_b = (*self.shape[:-2], self.lora.rank, self.shape[-1])
@@ -118,6 +120,32 @@ def _geglu_bwd(res, g):
 geglu.defvjp(_geglu_fwd, _geglu_bwd)
 
 
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def einsum(eqn: str, x, w):
+    """`jnp.einsum(eqn, x, w)` (`x,w->y`, w a weight) whose weight gradient is `einsum("x,y->w", x, g)`, x first.
+
+    The same products and sums as autodiff's, which writes the weight gradient as `g^T x` (then transposes
+    the small result): XLA's CPU backend then transposes g, the wider operand, and fuses the elementwise
+    pass that produces g (the GeGLU's backward, tanh and all) into that strided transpose; with x first it
+    transposes x, a plain copy of the narrower input (docs/training.md, profile).
+    """
+    return jnp.einsum(eqn, x, w)
+
+
+def _einsum_fwd(eqn, x, w):
+    return jnp.einsum(eqn, x, w), (x, w)
+
+
+def _einsum_bwd(eqn, res, g):
+    x, w = res
+    xs, rest = eqn.split(",")
+    ws, ys = rest.split("->")
+    return jnp.einsum(f"{ys},{ws}->{xs}", g, w).astype(x.dtype), jnp.einsum(f"{xs},{ys}->{ws}", x, g).astype(w.dtype)
+
+
+einsum.defvjp(_einsum_fwd, _einsum_bwd)
+
+
 class FeedForward(nn.Module):
     """GeGLU feed-forward: `linear(gelu_tanh(x @ gating[0]) * (x @ gating[1]))`.
 
@@ -128,7 +156,8 @@ class FeedForward(nn.Module):
     features: int
     hidden_dim: int
     lora: LoRAConfig | None = None
-    autodiff_gelu: bool = False  # the reference path of `geglu`: autodiff of `nn.gelu(gate) * up`
+    # The reference path (what `geglu` and `einsum` replaced): autodiff of `nn.gelu(gate) * up` and of einsum.
+    reference_ops: bool = False
 
     @nn.compact
     def __call__(self, x):
@@ -155,12 +184,12 @@ class FeedForward(nn.Module):
 
         gate = self._dot(x, gating[0], None if gating_lora is None else (gating_lora[0][0], gating_lora[1][0]))
         up = self._dot(x, gating[1], None if gating_lora is None else (gating_lora[0][1], gating_lora[1][1]))
-        hidden = nn.gelu(gate, approximate=True) * up if self.autodiff_gelu else geglu(gate, up)
+        hidden = nn.gelu(gate, approximate=True) * up if self.reference_ops else geglu(gate, up)
         return self._dot(hidden, linear, linear_lora)
 
     def _dot(self, x, w, lora_ab):
         dtype = x.dtype
-        y = jnp.einsum("btd,df->btf", x, w.astype(dtype))
+        y = (jnp.einsum if self.reference_ops else einsum)("btd,df->btf", x, w.astype(dtype))
         if lora_ab is not None:
             a, b = lora_ab
             delta = jnp.einsum("btr,rf->btf", jnp.einsum("btd,dr->btr", x, a.astype(dtype)), b.astype(dtype))
