@@ -146,6 +146,20 @@ def _einsum_bwd(eqn, res, g):
 einsum.defvjp(_einsum_fwd, _einsum_bwd)
 
 
+def dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None):
+    """`lax.dot_general` (no batch dimensions) through `einsum`: flax's `nn.Dense` / `nn.DenseGeneral`
+    `dot_general=` argument, so SigLIP's layers get `einsum`'s weight gradient too. precision and
+    preferred_element_type must be left at their defaults (as flax's layers pass them here)."""
+    (lc, rc), (lb, rb) = dimension_numbers
+    if lb or rb or precision is not None or preferred_element_type is not None:
+        raise ValueError("lora.dot_general supports contractions without batch dimensions, default precision only")
+    letters = iter("abcdefghijklmnopqrstuvwxyz")
+    x = [next(letters) for _ in range(lhs.ndim)]
+    w = [x[lc[list(rc).index(i)]] if i in rc else next(letters) for i in range(rhs.ndim)]
+    y = [a for i, a in enumerate(x) if i not in lc] + [a for i, a in enumerate(w) if i not in rc]
+    return einsum(f"{''.join(x)},{''.join(w)}->{''.join(y)}", lhs, rhs)
+
+
 class FeedForward(nn.Module):
     """GeGLU feed-forward: `linear(gelu_tanh(x @ gating[0]) * (x @ gating[1]))`.
 

@@ -50,7 +50,8 @@ class Pi05Config:
     # weights and residuals; docs/training.md, "Where a CPU step's time goes").
     unroll_layers: bool = False
     # The implementations the CPU speed-ups replaced (the convolutional patch embedding, autodiff's GeGLU
-    # backward), same math: the equivalence tests train with both and compare (tests/training/).
+    # backward and weight gradients, the [B, K, G, T, S] attention logits), same math: the equivalence
+    # tests train with both and compare (tests/training/test_cpu_step_equivalence.py).
     reference_ops: bool = False
 
     @property
@@ -265,7 +266,7 @@ def build_modules(c: Pi05Config, experts) -> tuple[gemma.Module, siglip.Module]:
     )
     img = siglip.Module(
         c.siglip, num_classes=c.vlm.width, dtype_mm=c.dtype, remat=c.remat, unroll_layers=c.unroll_layers,
-        conv_patch_embedding=c.reference_ops,
+        reference_ops=c.reference_ops,
     )
     return llm, img
 
