@@ -8,6 +8,8 @@
     python scripts/benchmark_training.py --base-config mw --batch 32 --paths
                                                                # the CPU step: reference vs current code path,
                                                                # GFLOP/s next to the fp32 matmul rate
+    python scripts/benchmark_training.py --base-config mw --batch 32 --profile /tmp/step_trace
+                                                               # where the base's step time goes, by op
     python scripts/benchmark_training.py --loop --loop-configs pi05_mw_base priorvla_mw --loop-modes reference pipelined
                                                                # the Meta-World loops, reference vs current step
 
@@ -156,6 +158,31 @@ def path_table(base_config: str, batch: int, repeats: int) -> dict:
         print(f"  {label:<22} {flops[label] / 1e9:7.2f} {med * 1e3:8.1f} {rate:8.1f} {rate / matmul_rate:9.1%} "
               f"{ref / med:7.2f}x", flush=True)
     return out
+
+
+def profile_step(cfg: config_lib.TrainConfig, batch: int, trace_dir: str, steps: int = 5) -> str:
+    """Traces `steps` train steps (jax.profiler, after a warm-up) and summarises where their time went
+    (`training/cpu_profile.py`); the compiled HLO is written beside the trace as step.hlo.txt."""
+    import pathlib
+
+    from priorvla_jax.training import cpu_profile
+
+    model = cfg.build_train_model()
+    state, tx = trainer.init_state(cfg, jax.jit(model.init)(jax.random.key(0)))
+    data = jax.tree.map(jnp.asarray, sources.SyntheticSource(cfg.base, batch, seed=0).batch_at(0))
+    step = jax.jit(trainer.make_train_step(cfg, model, tx), donate_argnums=0).lower(state, data).compile()
+    pathlib.Path(trace_dir).mkdir(parents=True, exist_ok=True)
+    hlo = step.as_text()
+    (pathlib.Path(trace_dir) / "step.hlo.txt").write_text(hlo)
+    for _ in range(2):
+        state, metrics = step(state, data)
+    jax.block_until_ready(metrics)
+    jax.profiler.start_trace(trace_dir)
+    for _ in range(steps):
+        state, metrics = step(state, data)
+        jax.block_until_ready(metrics)
+    jax.profiler.stop_trace()
+    return cpu_profile.summarise(cpu_profile.trace_op_times(trace_dir), hlo, steps)
 
 
 # XLA's CPU backend (not the GPU's) fuses the elementwise work around matmuls into YNNPACK fusions, each of
@@ -309,6 +336,8 @@ def main(
     remat: tuple[str, ...] = (),
     cpu_ynn_fusion: bool = False,
     paths: bool = False,
+    profile: str | None = None,
+    profile_reference: bool = False,
 ) -> None:
     """Benchmark: one training step of PriorVLA vs pi0.5 full fine-tuning, side by side in one process.
 
@@ -336,6 +365,9 @@ def main(
           (off by default: a CPU-only fusion that inflates the estimate, see `CPU_NO_YNN_FUSION`).
         paths: time each model's step on the reference and the current code path, with achieved GFLOP/s
           next to the fp32 matmul rate measured in the same rotation.
+        profile: trace 5 steps of `pi05_full_<base_config>` into this folder and print where their time went,
+          by op category and source op (`training/cpu_profile.py`).
+        profile_reference: with profile, trace the reference code path's step instead of the current one.
     """
     if loop:
         print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
@@ -363,6 +395,12 @@ def main(
             with open(json_out, "w") as f:
                 json.dump({"base_config": base_config, "batch": batch, "cpu_ynn_fusion": cpu_ynn_fusion, "remat": table},
                           f, indent=2)
+        return
+    if profile:
+        cfg = _configs(base_config, batch)["pi05_full"]
+        cfg = reference_path(cfg) if profile_reference else cfg
+        print(f"pi05_full_{base_config}, batch {batch}, {'reference' if profile_reference else 'current'} path")
+        print(profile_step(cfg, batch, profile))
         return
     if paths:
         print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), configs *_{base_config}, batch {batch}, "
