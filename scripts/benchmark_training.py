@@ -19,8 +19,8 @@ measured), once with `pipelined_loop=False` (batches built between steps, metric
 pipelined, alternating, steps/s over the steps after the first log window (compilation excluded).
 
 Step time: both train steps compiled, then timed alternately (median of repeats) on the same synthetic
-batch. With `--paths` each model runs twice, on the reference code path (`Pi05Config.reference_ops`,
-scanned layers: the step before issue 44) and on the config's own, and a 2048 x 2048 float32 matmul is
+batch. With `--paths` each model runs twice, on the reference code path (`cpu_fast_step=False`:
+plain ops, scanned layers, the step before issue 44) and on the config's own, and a 2048 x 2048 float32 matmul is
 timed in the same rotation; achieved GFLOP/s = FLOPs / step time, the FLOPs from XLA's cost analysis of
 the step compiled with unrolled layers (the cost analysis counts a loop body once, so the scanned
 program's own count is 2-3x short). Memory: ahead-of-time compilation of the full-size step on abstract inputs (`jax.eval_shape`
@@ -83,15 +83,16 @@ def step_times(cfgs, batch: int, repeats: int) -> dict[str, list[float]]:
 
 
 def reference_path(cfg: config_lib.TrainConfig) -> config_lib.TrainConfig:
-    """The train step as it was before issue 44's CPU changes: the reference ops, scanned layers."""
-    base = dataclasses.replace(cfg.base, reference_ops=True)
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, base=base), unroll_train_layers=False)
+    """The train step as it was before issue 44's CPU changes: plain ops, scanned layers."""
+    return dataclasses.replace(cfg, cpu_fast_step=False)
 
 
 def step_flops(cfg: config_lib.TrainConfig, batch: int) -> float:
     """FLOPs of one train step: XLA's cost analysis of the step compiled with unrolled layers (abstract
     inputs, nothing allocated); the scanned program's count holds each loop body once."""
-    cfg = dataclasses.replace(cfg, unroll_train_layers=True)
+    if not cfg.cpu_fast_step:
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(
+            cfg.model, base=dataclasses.replace(cfg.base, unroll_layers=True)))
     model = cfg.build_train_model()
     state, tx = trainer.init_state(cfg, model.param_shapes())
     data = sources.SyntheticSource(cfg.base, batch, seed=0, num_examples=batch).batch_at(0)

@@ -1,7 +1,7 @@
 """The CPU speed-ups of the train step (issue 44: the patch embedding as a matmul, the GeGLU's hand-written
 backward, weight gradients with the input first, the attention logits in token-major order, unrolled layer
 loops) keep the math: trained side by side on one fixed batch, the new step and the
-reference step (`Pi05Config.reference_ops`, scanned layers: the code before them) give the same losses,
+reference step (`TrainConfig.cpu_fast_step=False`: plain ops, scanned layers, the code before them) give the same losses,
 gradients and parameters within float32 tolerance, for pi0.5 full fine-tuning and PriorVLA (frozen towers)."""
 
 from __future__ import annotations
@@ -23,10 +23,6 @@ from scripts.tiny_checkpoint import nondegenerate
 
 STEPS = 100
 BATCH = 4
-
-
-def _with_base(cfg, **base):
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, base=dataclasses.replace(cfg.base, **base)))
 
 
 def _train(cfg, params, batch):
@@ -57,9 +53,9 @@ def test_new_step_trains_like_the_reference_step():
     # A rate at which 100 steps move every weight far from its start (the loss falls 3x) and the run stays
     # smooth: at 1e-3 it oscillates and float32 rounding differences grow chaotically after ~70 steps.
     cfg = dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, peak_lr=3e-4, warmup_steps=0))
-    new = dataclasses.replace(cfg, unroll_train_layers=True)
-    ref = _with_base(cfg, reference_ops=True)
-    assert not new.base.reference_ops and not ref.unroll_train_layers
+    new = dataclasses.replace(cfg, cpu_fast_step=True)
+    ref = dataclasses.replace(cfg, cpu_fast_step=False)
+    assert new.build_train_model().base_config.cpu_ops and not ref.build_train_model().base_config.cpu_ops
     params = nondegenerate(jax.jit(cfg.build_model().init)(jax.random.key(0)), seed=1)
     batch = jax.tree.map(jnp.asarray, sources.SyntheticSource(
         cfg.base, BATCH, seed=0, num_examples=BATCH, fixed_batch=True, fixed_draws=True).batch_at(0))

@@ -148,7 +148,7 @@ class Attention(nn.Module):
     """Joint attention over all present experts' tokens, each projected with its own expert's weights."""
 
     configs: Sequence[Config | None]
-    reference_ops: bool = False  # see Module.reference_ops
+    cpu_ops: bool = False  # see Module.cpu_ops
 
     @nn.compact
     def __call__(self, xs, positions, attn_mask, kv_cache: KVCache | None):
@@ -172,7 +172,7 @@ class Attention(nn.Module):
                     shape=(3, c.num_heads, c.width, c.head_dim),
                     init_fn=nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch_axis=(0, 1)),
                     lora=lora,
-                    reference_ops=self.reference_ops,
+                    cpu_ops=self.cpu_ops,
                     name="qkv_einsum" + expert_suffix(i),
                 )("BTD,SNDH->SBTNH", x)
                 q, k, v = qkv[0], qkv[1], qkv[2]
@@ -181,14 +181,14 @@ class Attention(nn.Module):
                     shape=(c.num_heads, c.width, c.head_dim),
                     init_fn=nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch_axis=(0,)),
                     lora=lora,
-                    reference_ops=self.reference_ops,
+                    cpu_ops=self.cpu_ops,
                     name="q_einsum" + expert_suffix(i),
                 )("BTD,NDH->BTNH", x)
                 kv = lora_lib.Einsum(
                     shape=(2, c.num_kv_heads, c.width, c.head_dim),
                     init_fn=nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch_axis=(0, 1)),
                     lora=lora,
-                    reference_ops=self.reference_ops,
+                    cpu_ops=self.cpu_ops,
                     name="kv_einsum" + expert_suffix(i),
                 )("BSD,CKDH->CBSKH", x)
                 k, v = kv[0], kv[1]
@@ -209,7 +209,7 @@ class Attention(nn.Module):
 
         groups = head.num_heads // head.num_kv_heads
         q = q.reshape(*q.shape[:2], head.num_kv_heads, groups, head.head_dim)
-        if self.reference_ops:
+        if not self.cpu_ops:
             logits = jnp.einsum("BTKGH,BSKH->BKGTS", q, k, preferred_element_type=jnp.float32)
             logits = jnp.where(attn_mask[:, None, None, :, :], logits, MASKED_LOGIT)
             probs = jax.nn.softmax(logits, axis=-1).astype(dtype)
@@ -235,7 +235,7 @@ class Attention(nn.Module):
                 shape=(c.num_heads, c.head_dim, c.width),
                 init_fn=nn.initializers.lecun_normal(in_axis=(-3, -2), out_axis=-1),
                 lora=c.lora("attn"),
-                reference_ops=self.reference_ops,
+                cpu_ops=self.cpu_ops,
                 name="attn_vec_einsum" + expert_suffix(i),
             )("BTNH,NHD->BTD", encoded[:, start:end])
             start = end
@@ -247,7 +247,7 @@ class Block(nn.Module):
     (ada)RMSNorm -> per-expert GeGLU -> gated residual."""
 
     configs: Sequence[Config | None]
-    reference_ops: bool = False  # see Module.reference_ops
+    cpu_ops: bool = False  # see Module.cpu_ops
 
     @nn.compact
     def __call__(self, xs, kv_cache, positions, attn_mask, adarms_cond):
@@ -257,7 +257,7 @@ class Block(nn.Module):
                 x, adarms_cond[i]
             )
             normed.append(y), gates.append(gate)
-        attn_out, kv_cache = Attention(self.configs, self.reference_ops, name="attn")(normed, positions, attn_mask, kv_cache)
+        attn_out, kv_cache = Attention(self.configs, self.cpu_ops, name="attn")(normed, positions, attn_mask, kv_cache)
         xs = [_gated_residual(x, y, g) for x, y, g in zip(xs, attn_out, gates, strict=True)]
 
         ffw_out, gates = [], []
@@ -266,7 +266,7 @@ class Block(nn.Module):
             if x is not None:
                 y, gate = RMSNorm(name="pre_ffw_norm" + expert_suffix(i))(x, adarms_cond[i])
                 y = lora_lib.FeedForward(
-                    c.width, c.mlp_dim, lora=c.lora("ffn"), reference_ops=self.reference_ops, name="mlp" + expert_suffix(i)
+                    c.width, c.mlp_dim, lora=c.lora("ffn"), cpu_ops=self.cpu_ops, name="mlp" + expert_suffix(i)
                 )(y)
             ffw_out.append(y), gates.append(gate)
         xs = [_gated_residual(x, y, g) for x, y, g in zip(xs, ffw_out, gates, strict=True)]
@@ -289,13 +289,13 @@ class Module(nn.Module):
     embed_dtype: str = "bfloat16"
     remat: Literal["none", "nothing_saveable", "dots_saveable"] = "nothing_saveable"
     # Unroll the layer scan (True: fully). XLA's cost analysis counts a loop body once, so FLOP counts
-    # need the unrolled program; the CPU configs train unrolled (TrainConfig.unroll_train_layers), the
+    # need the unrolled program; the CPU configs train unrolled (TrainConfig.cpu_fast_step), the
     # rest keep the loop (faster compiles).
     unroll_layers: bool = False
-    # The ops the CPU speed-ups replaced (same math; the equivalence tests' reference): the GeGLU through
-    # autodiff of `nn.gelu` instead of `lora.geglu`'s hand-written backward, the attention logits in
-    # [B, K, G, T, S] order instead of [B, K, T, G, S].
-    reference_ops: bool = False
+    # The CPU training ops (same math; tests/training/test_cpu_step_equivalence.py): `lora.geglu`'s
+    # hand-written backward and `lora.einsum`'s input-first weight gradients (custom VJPs: no forward-mode
+    # autodiff through them), the attention logits in [B, K, T, G, S] order instead of [B, K, G, T, S].
+    cpu_ops: bool = False
 
     def setup(self):
         present = [c for c in self.configs if c is not None]
@@ -317,7 +317,7 @@ class Module(nn.Module):
             in_axes=(0, nn.broadcast, nn.broadcast, nn.broadcast),
             length=present[0].depth,
             unroll=present[0].depth if self.unroll_layers else 1,
-        )(self.configs, self.reference_ops, name="layers")
+        )(self.configs, self.cpu_ops, name="layers")
         self.final_norms = [
             None if c is None else RMSNorm(name="final_norm" + expert_suffix(i)) for i, c in enumerate(self.configs)
         ]

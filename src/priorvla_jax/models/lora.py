@@ -65,13 +65,13 @@ class Einsum(nn.Module):
     shape: tuple[int, ...]
     init_fn: nn.initializers.Initializer = nn.initializers.zeros
     lora: LoRAConfig | None = None
-    reference_ops: bool = False  # autodiff's weight gradient instead of `einsum`'s (same math)
+    cpu_ops: bool = False  # `einsum`'s weight gradient instead of autodiff's (same math; training on the CPU)
 
     @nn.compact
     def __call__(self, eqn: str, x):
         dtype = x.dtype
         w = self.param("w", self.init_fn, self.shape)
-        y = (jnp.einsum if self.reference_ops else einsum)(eqn, x, w.astype(dtype))
+        y = (einsum if self.cpu_ops else jnp.einsum)(eqn, x, w.astype(dtype))
         if self.lora is not None:
             shape_a = (*self.shape[:-1], self.lora.rank)
             shape_b = (*self.shape[:-2], self.lora.rank, self.shape[-1])
@@ -170,8 +170,9 @@ class FeedForward(nn.Module):
     features: int
     hidden_dim: int
     lora: LoRAConfig | None = None
-    # The reference path (what `geglu` and `einsum` replaced): autodiff of `nn.gelu(gate) * up` and of einsum.
-    reference_ops: bool = False
+    # `geglu` and `einsum` instead of autodiff of `nn.gelu(gate) * up` and of einsum (same math; training on
+    # the CPU: custom VJPs, so not for forward-mode autodiff).
+    cpu_ops: bool = False
 
     @nn.compact
     def __call__(self, x):
@@ -198,12 +199,12 @@ class FeedForward(nn.Module):
 
         gate = self._dot(x, gating[0], None if gating_lora is None else (gating_lora[0][0], gating_lora[1][0]))
         up = self._dot(x, gating[1], None if gating_lora is None else (gating_lora[0][1], gating_lora[1][1]))
-        hidden = nn.gelu(gate, approximate=True) * up if self.reference_ops else geglu(gate, up)
+        hidden = geglu(gate, up) if self.cpu_ops else nn.gelu(gate, approximate=True) * up
         return self._dot(hidden, linear, linear_lora)
 
     def _dot(self, x, w, lora_ab):
         dtype = x.dtype
-        y = (jnp.einsum if self.reference_ops else einsum)("btd,df->btf", x, w.astype(dtype))
+        y = (einsum if self.cpu_ops else jnp.einsum)("btd,df->btf", x, w.astype(dtype))
         if lora_ab is not None:
             a, b = lora_ab
             delta = jnp.einsum("btr,rf->btf", jnp.einsum("btd,dr->btr", x, a.astype(dtype)), b.astype(dtype))

@@ -49,10 +49,11 @@ class Pi05Config:
     # on the CPU the unrolled step is faster at these narrow widths (no per-layer slicing of the stacked
     # weights and residuals; docs/training.md, "Where a CPU step's time goes").
     unroll_layers: bool = False
-    # The implementations the CPU speed-ups replaced (the convolutional patch embedding, autodiff's GeGLU
-    # backward and weight gradients, the [B, K, G, T, S] attention logits), same math: the equivalence
-    # tests train with both and compare (tests/training/test_cpu_step_equivalence.py).
-    reference_ops: bool = False
+    # The CPU training ops (the patch embedding as a matmul, the GeGLU's hand-written backward, input-first
+    # weight gradients, [B, K, T, G, S] attention logits), same math: tests/training/
+    # test_cpu_step_equivalence.py trains with and without them and compares. Custom VJPs, so no
+    # forward-mode autodiff through them: the train step turns them on (TrainConfig.cpu_fast_step).
+    cpu_ops: bool = False
 
     @property
     def vlm(self) -> gemma.Config:
@@ -262,11 +263,11 @@ def build_modules(c: Pi05Config, experts) -> tuple[gemma.Module, siglip.Module]:
         embed_dtype=c.dtype,
         remat=c.remat,
         unroll_layers=c.unroll_layers,
-        reference_ops=c.reference_ops,
+        cpu_ops=c.cpu_ops,
     )
     img = siglip.Module(
         c.siglip, num_classes=c.vlm.width, dtype_mm=c.dtype, remat=c.remat, unroll_layers=c.unroll_layers,
-        reference_ops=c.reference_ops,
+        cpu_ops=c.cpu_ops,
     )
     return llm, img
 

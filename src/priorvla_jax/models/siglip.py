@@ -55,21 +55,20 @@ def get_config(variant: str) -> Config:
     return Config(width=width, depth=depth, mlp_dim=mlp_dim, num_heads=num_heads, patch_size=int(patch))
 
 
-def _dense_args(reference_ops: bool) -> dict:
-    # `lora.dot_general`: the weight gradient with the input first (lora.einsum says why); the reference
-    # path keeps flax's default.
-    return {} if reference_ops else {"dot_general": lora.dot_general}
+def _dense_args(cpu_ops: bool) -> dict:
+    # `lora.dot_general`: the weight gradient with the input first (lora.einsum says why); otherwise flax's.
+    return {"dot_general": lora.dot_general} if cpu_ops else {}
 
 
 class MlpBlock(nn.Module):
     mlp_dim: int
     dtype_mm: str
-    reference_ops: bool = False
+    cpu_ops: bool = False
 
     @nn.compact
     def __call__(self, x):
         inits = dict(kernel_init=nn.initializers.xavier_uniform(), bias_init=nn.initializers.normal(stddev=1e-6),
-                     **_dense_args(self.reference_ops))
+                     **_dense_args(self.cpu_ops))
         d = x.shape[-1]
         x = nn.Dense(self.mlp_dim, dtype=self.dtype_mm, **inits)(x)
         x = nn.gelu(x, approximate=True)
@@ -80,19 +79,19 @@ class Encoder1DBlock(nn.Module):
     mlp_dim: int
     num_heads: int
     dtype_mm: str
-    reference_ops: bool = False
+    cpu_ops: bool = False
 
     @nn.compact
     def __call__(self, x, _):
         y = nn.LayerNorm(epsilon=1e-6, dtype=self.dtype_mm)(x)
-        dense = _dense_args(self.reference_ops)
+        dense = _dense_args(self.cpu_ops)
         y = nn.MultiHeadDotProductAttention(
             num_heads=self.num_heads, kernel_init=nn.initializers.xavier_uniform(), dtype=self.dtype_mm,
             qkv_dot_general=dense.get("dot_general"), out_dot_general=dense.get("dot_general"),
         )(y, y)
         x = x + y
         y = nn.LayerNorm(epsilon=1e-6, dtype=self.dtype_mm)(x)
-        x = x + MlpBlock(self.mlp_dim, self.dtype_mm, self.reference_ops)(y)
+        x = x + MlpBlock(self.mlp_dim, self.dtype_mm, self.cpu_ops)(y)
         return x, None
 
 
@@ -114,6 +113,8 @@ class PatchEmbedding(nn.Module):
         p = self.patch_size
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (p, p, image.shape[-1], self.width), jnp.float32)
         bias = self.param("bias", nn.initializers.zeros_init(), (self.width,), jnp.float32)
+        # In float32 whatever the parameters' storage dtype, as `nn.Conv(dtype=jnp.float32)` computed it.
+        image, kernel, bias = (jnp.asarray(t, jnp.float32) for t in (image, kernel, bias))
         if self.conv:
             y = jax.lax.conv_general_dilated(
                 image, kernel, (p, p), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC")
@@ -133,9 +134,9 @@ class Module(nn.Module):
     dtype_mm: str = "float32"
     remat: Literal["none", "nothing_saveable", "dots_saveable"] = "nothing_saveable"
     unroll_layers: bool = False  # see gemma.Module.unroll_layers
-    # The ops the CPU speed-ups replaced (same math; the equivalence tests' reference): the convolutional
-    # patch embedding (`PatchEmbedding`), flax's dot_general in the layers (`lora.dot_general`).
-    reference_ops: bool = False
+    # The CPU training ops (same math): the patch embedding as a matmul (`PatchEmbedding`), the layers'
+    # weight gradients input-first (`lora.dot_general`, a custom VJP).
+    cpu_ops: bool = False
 
     @nn.compact
     def __call__(self, image):
@@ -144,14 +145,14 @@ class Module(nn.Module):
         if image.ndim != 4 or image.shape[-1] != 3 or image.shape[1] % p or image.shape[2] % p:
             raise ValueError(f"SigLIP expects images [B, H, W, 3] with H, W multiples of {p}; got {image.shape}")
         image = jnp.asarray(image, jnp.float32)
-        x = PatchEmbedding(c.width, p, conv=self.reference_ops, name="embedding")(image)
+        x = PatchEmbedding(c.width, p, conv=not self.cpu_ops, name="embedding")(image)
         b, h, w, _ = x.shape
         x = x.reshape(b, h * w, c.width)
         posemb = self.param(
             "pos_embedding", nn.initializers.normal(stddev=1 / np.sqrt(c.width)), (1, h * w, c.width), jnp.float32
         )
         x = (x + posemb).astype(self.dtype_mm)
-        x = _Encoder(c, self.dtype_mm, self.remat, self.unroll_layers, self.reference_ops, name="Transformer")(x)
+        x = _Encoder(c, self.dtype_mm, self.remat, self.unroll_layers, self.cpu_ops, name="Transformer")(x)
         # openpi zero-initialises the head, so fresh image tokens are all equal (its bias).
         return nn.Dense(self.num_classes, dtype=self.dtype_mm, kernel_init=nn.initializers.zeros, name="head")(x)
 
@@ -161,7 +162,7 @@ class _Encoder(nn.Module):
     dtype_mm: str
     remat: str
     unroll_layers: bool
-    reference_ops: bool = False
+    cpu_ops: bool = False
 
     @nn.compact
     def __call__(self, x):
@@ -176,7 +177,7 @@ class _Encoder(nn.Module):
             in_axes=nn.broadcast,
             length=c.depth,
             unroll=c.depth if self.unroll_layers else 1,
-        )(mlp_dim=c.mlp_dim, num_heads=c.num_heads, dtype_mm=self.dtype_mm, reference_ops=self.reference_ops,
+        )(mlp_dim=c.mlp_dim, num_heads=c.num_heads, dtype_mm=self.dtype_mm, cpu_ops=self.cpu_ops,
           name="encoderblock")(x, None)
         return nn.LayerNorm(epsilon=1e-6, name="encoder_norm", dtype=self.dtype_mm)(x)
 

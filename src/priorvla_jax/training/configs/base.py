@@ -79,10 +79,11 @@ class TrainConfig:
     # while a step runs and read metrics lagged (finite check) or at log/save steps. False: the synchronous
     # loop (batch_at between steps, metrics read every step), kept for scripts/benchmark_training.py.
     pipelined_loop: bool = True
-    # The train step's layer loops unrolled (`Pi05Config.unroll_layers`; parameters and math unchanged). On the
-    # CPU at the sim / Meta-World widths the unrolled step is ~1.3x faster (docs/training.md); sampling keeps
-    # the scanned loops (at batch 1 they were as fast or faster), and so do the full-size configs (compile time).
-    unroll_train_layers: bool = False
+    # The train step with unrolled layer loops and the CPU ops (`Pi05Config.unroll_layers`, `.cpu_ops`;
+    # parameters and math unchanged): on the CPU at the sim / Meta-World widths 1.3-1.6x faster
+    # (docs/training.md). Sampling keeps the scanned loops and plain ops (at batch 1 the scan was as fast
+    # or faster), and so do the full-size configs (compile time; the ops were measured on the CPU only).
+    cpu_fast_step: bool = False
 
     @property
     def base(self) -> Pi05Config:
@@ -92,10 +93,10 @@ class TrainConfig:
         return specs.build_model(self.model)
 
     def build_train_model(self):
-        """The model the train step runs: `build_model()`'s, with `unroll_train_layers` applied."""
-        if not self.unroll_train_layers:
+        """The model the train step runs: `build_model()`'s, with `cpu_fast_step` applied."""
+        if not self.cpu_fast_step:
             return self.build_model()
-        base = dataclasses.replace(self.model.base, unroll_layers=True)
+        base = dataclasses.replace(self.model.base, unroll_layers=True, cpu_ops=True)
         return specs.build_model(dataclasses.replace(self.model, base=base))
 
 

@@ -94,7 +94,7 @@ def mw_base() -> TrainConfig:
         log_interval=100,
         save_interval=500,
         keep_period=None,
-        unroll_train_layers=True,  # ~1.3x faster train step on the CPU (configs/base.py, docs/training.md)
+        cpu_fast_step=True,  # ~1.3x faster train step on the CPU (configs/base.py, docs/training.md)
     )
 
 
@@ -113,7 +113,7 @@ def mw_adapt(name: str) -> TrainConfig:
         log_interval=50,
         save_interval=250,
         keep_period=None,
-        unroll_train_layers=True,  # ~1.3x faster train step on the CPU (configs/base.py, docs/training.md)
+        cpu_fast_step=True,  # ~1.3x faster train step on the CPU (configs/base.py, docs/training.md)
     )
 
 

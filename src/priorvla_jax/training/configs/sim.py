@@ -101,7 +101,7 @@ def sim_base() -> TrainConfig:
         log_interval=50,
         save_interval=250,
         keep_period=None,
-        unroll_train_layers=True,  # the Meta-World configs' reason (configs/base.py)
+        cpu_fast_step=True,  # the Meta-World configs' reason (configs/base.py)
     )
 
 
@@ -119,7 +119,7 @@ def sim_adapt(name: str) -> TrainConfig:
         log_interval=25,
         save_interval=200,
         keep_period=None,
-        unroll_train_layers=True,  # the Meta-World configs' reason (configs/base.py)
+        cpu_fast_step=True,  # the Meta-World configs' reason (configs/base.py)
     )
 
 
