@@ -33,11 +33,11 @@ def test_base_is_in_the_repository_and_small():
 def test_made_json_is_the_registered_recipe_on_ml45_train_tasks():
     config = config_lib.get_config("pi05_mw_base")
     assert MADE["config"] == "pi05_mw_base"
-    # Pi05Config.reference_ops (the unoptimised ops kept for the equivalence test) is off in the config and in
+    # Pi05Config.cpu_ops (the CPU train-step ops, turned on only by the trainer) is off in the config and in
     # the base (a made.json written before the field existed lacks it); every other field is the config's.
     model = json.loads(json.dumps(dataclasses.asdict(config.base)))
-    assert model.pop("reference_ops") is False and MADE["model"].get("reference_ops", False) is False
-    assert {k: v for k, v in MADE["model"].items() if k != "reference_ops"} == model
+    assert model.pop("cpu_ops") is False and MADE["model"].get("cpu_ops", False) is False
+    assert {k: v for k, v in MADE["model"].items() if k != "cpu_ops"} == model
     assert MADE["tasks"] == list(tasks.BASE_TASKS)
     assert set(MADE["data"]["tasks"]) <= set(tasks.ml45_split()["train"])
     assert not set(MADE["data"]["tasks"]) & set(tasks.ml45_split()["test"])  # never a held-out task

@@ -38,11 +38,11 @@ def test_made_json_is_the_recipe_of_the_registered_config():
 
     made = json.loads((BASE / "made.json").read_text())
     config = config_lib.get_config("pi05_sim_base")
-    # Pi05Config.reference_ops (the unoptimised ops kept for the equivalence test) is off in the config and in
+    # Pi05Config.cpu_ops (the CPU train-step ops, turned on only by the trainer) is off in the config and in
     # the base (a made.json written before the field existed lacks it); every other field is the config's.
     model = json.loads(json.dumps(dataclasses.asdict(config.base)))
-    assert model.pop("reference_ops") is False and made["model"].get("reference_ops", False) is False
-    assert {k: v for k, v in made["model"].items() if k != "reference_ops"} == model
+    assert model.pop("cpu_ops") is False and made["model"].get("cpu_ops", False) is False
+    assert {k: v for k, v in made["model"].items() if k != "cpu_ops"} == model
     assert made["discrete_state_input"] is config.data.discrete_state_input is True
     assert made["data"]["image_size"] == list(config_lib.SIM_DEMO_SIZE)
     assert made["data"]["episode_steps"] == 400 and made["batch_size"] == config.loader.global_batch_size
