@@ -45,13 +45,19 @@ class SettingsMismatchError(UserError, ValueError):
     """An evaluation folder holds episodes run with other settings, or of another policy."""
 
 
-def check_settings(out_dir: pathlib.Path, settings: dict) -> None:
-    """Refuses (SettingsMismatchError) a folder whose logged episodes were run with other settings. A folder
-    without episodes (a first attempt that failed before its first episode finished) binds nothing."""
+def bound_settings(out_dir: pathlib.Path) -> dict | None:
+    """The settings.json the folder's logged episodes were run with; None for a new folder, or one without
+    episodes (a first attempt that failed before its first episode finished binds nothing)."""
     path = out_dir / SETTINGS_FILE
-    if not path.is_file() or not load_records(out_dir):
+    return json.loads(path.read_text()) if path.is_file() and load_records(out_dir) else None
+
+
+def check_settings(out_dir: pathlib.Path, settings: dict) -> None:
+    """Refuses (SettingsMismatchError) a folder whose logged episodes were run with other settings."""
+    bound = bound_settings(out_dir)
+    if bound is None:
         return
-    recorded = {k: v for k, v in json.loads(path.read_text()).items() if k not in UNCOMPARED}
+    recorded = {k: v for k, v in bound.items() if k not in UNCOMPARED}
     asked = {k: v for k, v in settings.items() if k not in UNCOMPARED}
     if recorded != asked:
         changed = sorted(k for k in recorded.keys() | asked.keys() if recorded.get(k) != asked.get(k))
@@ -72,10 +78,7 @@ def check_policy(out_dir: pathlib.Path, identity: dict | None) -> None:
     """Refuses (SettingsMismatchError) to add episodes of a policy other than the one the folder's logged
     episodes were run with (`identity`: what the server's metadata says, its "policy_id"; None: a server that
     does not say, e.g. openpi's, accepted where the folder pinned none)."""
-    path = out_dir / SETTINGS_FILE
-    if not path.is_file() or not load_records(out_dir):
-        return
-    pinned = json.loads(path.read_text()).get("policy")
+    pinned = (bound_settings(out_dir) or {}).get("policy")
     if pinned is not None and pinned != identity:
         raise SettingsMismatchError(
             f"{out_dir} holds episodes of {_policy_text(pinned)}, but the policy asked now is {_policy_text(identity)}; "
@@ -86,7 +89,7 @@ def record_settings(out_dir: pathlib.Path, settings: dict, *, tasks=None, identi
     """Writes settings.json (with the default tasks and the policy's identity, where known) once the folder
     holds an episode, or when it has none yet; a pinned identity is kept."""
     path = out_dir / SETTINGS_FILE
-    old = json.loads(path.read_text()) if path.is_file() and load_records(out_dir) else {}
+    old = bound_settings(out_dir) or {}
     extra = {"tasks": list(tasks) if tasks is not None else old.get("tasks"),
              "policy": old.get("policy") if old.get("policy") is not None else identity}
     out = {**settings, **{k: v for k, v in extra.items() if v is not None}}

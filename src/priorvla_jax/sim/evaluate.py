@@ -40,8 +40,8 @@ from priorvla_jax.errors import SettingError, UserError
 from priorvla_jax.sim import appearance, benchmarks
 from priorvla_jax.sim.episode import check_seed
 from priorvla_jax.sim.episode_log import (
-    SETTINGS_FILE,
     append_record,
+    bound_settings,
     check_policy,
     check_settings,
     load_records,
@@ -232,13 +232,6 @@ def recorded_metadata(out_dir: pathlib.Path) -> Any:
     return json.loads(path.read_text()).get("server_metadata") if path.is_file() else None
 
 
-def recorded_settings(out_dir: pathlib.Path) -> dict | None:
-    """The settings a folder's episodes were run with (None for a new folder, or one whose first attempt
-    logged no episode)."""
-    path = out_dir / SETTINGS_FILE
-    return json.loads(path.read_text()) if path.is_file() and load_records(out_dir) else None
-
-
 def connect(host: str, port: int | None, api_key: str | None, timeout: float, log: Callable[[str], None] = print):
     """A client of the policy server at host:port, waiting up to `timeout` s for it to accept (saying so);
     ServerUnreachableError when none does."""
@@ -302,7 +295,7 @@ def evaluate(
     out_dir = pathlib.Path(config.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     client = None
-    recorded = recorded_settings(out_dir)
+    recorded = bound_settings(out_dir)
     if recorded is not None:  # a folder being resumed: its own settings, unless the user's differ (refused below)
         config = config.resolved({"benchmark": "aloha", **recorded})
     elif metadata is not None or infer is not None:
