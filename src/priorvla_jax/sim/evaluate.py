@@ -48,7 +48,7 @@ from priorvla_jax.sim.episode_log import (
     record_settings,
 )
 from priorvla_jax.sim.media import plot_success_rates, video_support, write_video
-from priorvla_jax.sim.rollout import episode_name, run_episode
+from priorvla_jax.sim.rollout import EpisodeProgress, episode_name, run_episode
 from priorvla_jax.sim.stats import summarize, summarize_groups
 
 MODES = ("easy", "hard")
@@ -343,11 +343,8 @@ def evaluate(
 def _run_pending(config, infer, pending, records, out_dir, video_camera, log, progress, record_settings_once) -> None:
     """Runs the pending episodes in order, logging each; settings.json is written when the first finishes (a
     first attempt that fails earlier leaves the folder unbound)."""
-    from tqdm import tqdm
-
     envs: dict[tuple[str, str], Any] = {}
-    bar = tqdm(total=len(pending), desc=f"{config.bench.name} episodes", unit="ep", disable=not progress)
-    successes = 0
+    bar = EpisodeProgress(len(pending), f"{config.bench.name} episodes", progress)
     try:
         for i, (task, mode, seed) in enumerate(pending):
             if (task, mode) not in envs:
@@ -361,9 +358,7 @@ def _run_pending(config, infer, pending, records, out_dir, video_camera, log, pr
                 record_settings_once()
             append_record(out_dir, record)
             records[(task, mode, seed)] = record
-            successes += bool(record["success"])
-            bar.update(1)
-            bar.set_postfix(successes=f"{successes}/{i + 1}", last=f"{task}/{mode}")
+            bar.done(record, last=f"{task}/{mode}")
             log(f"{episode_name(task, mode, seed)}: success={record['success']} steps={record['steps']} "
                 f"max_reward={record['max_reward']}")
     finally:

@@ -93,3 +93,26 @@ def run_episode(env, infer: Callable[[dict], dict], task: str, mode: str, seed: 
                           "steps": env.t, "max_reward": int(env.max_reward), "queries": queries,
                           "wall_s": round(time.perf_counter() - t0, 3)}
                 return record, frames
+
+
+class EpisodeProgress:
+    """A progress bar of finished episodes and their successes so far, as training's shows its steps (nothing
+    is shown when not enabled)."""
+
+    def __init__(self, total: int, desc: str, enabled: bool):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc=desc, unit="ep", disable=not enabled)
+        self.successes = 0
+
+    @property
+    def finished(self) -> int:
+        return self.bar.n
+
+    def done(self, record: dict, **postfix) -> None:
+        self.successes += bool(record["success"])
+        self.bar.update(1)
+        self.bar.set_postfix(successes=f"{self.successes}/{self.bar.n}", **postfix)
+
+    def close(self) -> None:
+        self.bar.close()

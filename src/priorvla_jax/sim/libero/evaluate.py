@@ -170,8 +170,6 @@ def evaluate(config: LiberoEvalConfig, log: Callable[[str], None] = print, *,
     host:port. With nothing left to run, no server is contacted and results.json keeps the metadata recorded
     before. Episodes of another policy than the folder's (its identity in the metadata) are refused; the
     settings are written when the first episode finishes. progress: a bar of episodes and successes."""
-    from tqdm import tqdm
-
     from priorvla_jax.sim.libero import env as env_lib
 
     out_dir = pathlib.Path(config.out_dir)
@@ -195,8 +193,7 @@ def evaluate(config: LiberoEvalConfig, log: Callable[[str], None] = print, *,
     if pending:
         check_policy(out_dir, identity)
     names = task_names(config.suite)
-    bar = tqdm(total=len(pending), desc=f"{config.suite} episodes", unit="ep", disable=not progress)
-    successes = 0
+    bar = rollout.EpisodeProgress(len(pending), f"{config.suite} episodes", progress)
     try:
         for task_id in config.task_ids:
             todo = [key for key in pending if key[0] == names[task_id]]
@@ -212,13 +209,11 @@ def evaluate(config: LiberoEvalConfig, log: Callable[[str], None] = print, *,
                     if video:
                         write_video(out_dir / "videos" / f"task{task_id:02d}_trial{trial:02d}.mp4", frames,
                                     VIDEO_FPS)
-                    if bar.n == 0:
+                    if bar.finished == 0:
                         record_settings(out_dir, config.settings(), identity=identity)
                     append_record(out_dir, record)
                     records[(task, suite, trial)] = record
-                    successes += bool(record["success"])
-                    bar.update(1)
-                    bar.set_postfix(successes=f"{successes}/{bar.n}")
+                    bar.done(record)
                     log(f"{suite} task {task_id} trial {trial}: success={record['success']} steps={record['steps']}")
             finally:
                 env.close()
