@@ -1,7 +1,7 @@
 """Success rate of Meta-World's scripted policies through `MetaWorldEnv` (no rendering), per task, with 95%
 Wilson intervals and the mean steps to the first success; writes a JSON table.
 
-Hard scenes change appearance only (tests/sim/test_metaworld_env.py checks that Easy and Hard run the same
+Hard scenes change appearance only (tests/sim/metaworld/test_env.py checks that Easy and Hard run the same
 physics), so without cameras the experts' success is the same in every mode and pool; run it once.
 
     python scripts/metaworld/expert_success.py --num-seeds 50 --out docs/metaworld_expert_success.json

@@ -20,7 +20,7 @@ Both images are rendered at `resolution` (openpi: 256, the training data's), rot
 cameras render upside down; openpi's training data is turned) and resized with padding to `image_size`.
 They are LIBERO's own camera observations, rendered at every step as LIBERO does: robosuite samples its
 observables at its own sub-step phase (the state's and the images' together), which rendering on demand
-cannot reproduce (tests/sim/test_libero_env.py checks the requests equal openpi's loop on LIBERO's env pixel
+cannot reproduce (tests/sim/libero/test_env.py checks the requests equal openpi's loop on LIBERO's env pixel
 for pixel). A blind env (`cameras=False`, for the scripted experts) renders nothing and sends no images.
 Actions [7]: OSC_POSE deltas (position, axis-angle rotation; 1 = 5 cm / 0.5 rad) and the gripper
 (-1 open, +1 closed).

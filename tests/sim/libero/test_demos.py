@@ -161,7 +161,7 @@ def test_the_script_refuses_benchmark_states_in_one_line(stub_sim, tmp_path, mon
     import pathlib
     import sys
 
-    script = pathlib.Path(__file__).parents[2] / "scripts" / "libero" / "demos.py"
+    script = pathlib.Path(__file__).parents[3] / "scripts" / "libero" / "demos.py"
     monkeypatch.setattr(sys, "argv", [str(script), "--root", str(tmp_path / "ds"), "--init-states", "benchmark"])
     with pytest.raises(SystemExit) as exit_info:
         runpy.run_path(str(script), run_name="__main__")

@@ -31,7 +31,7 @@ def test_region_target_reaches_success(goal_env):
 
 def test_a_fresh_placement_reaches_success():
     """The experts read the scene from the simulator: a fresh placement (LIBERO's samplers, none of the
-    benchmark states; tests/sim/test_libero_env.py) of the same task is solved too."""
+    benchmark states; tests/sim/libero/test_env.py) of the same task is solved too."""
     env = env_lib.LiberoEnv(env_lib.LiberoConfig(suite="libero_goal", task_id=1, cameras=False, init_states="fresh"))
     try:
         ep = experts.run_expert(env, 0)

@@ -14,7 +14,7 @@ from priorvla_jax.sim.metaworld import tasks
 from priorvla_jax.training import config as config_lib
 from priorvla_jax.training.configs import metaworld as mw_config
 
-REPO = pathlib.Path(__file__).parents[2]
+REPO = pathlib.Path(__file__).parents[3]
 BASE = REPO / mw_config.MW_BASE_DIR
 VALIDATION_SEEDS_FROM = 5_000  # train-pool seeds settings are chosen on
 # A task the base solved in all 10 validation episodes (seeds 5000-5004, Easy and Hard train pool, k = 4;

@@ -139,7 +139,7 @@ def test_main_job_adapts_the_shipped_base_to_the_heldout_tasks_and_prints_its_su
     assert table and table == [x for x in out2.splitlines() if x.startswith("| priorvla |")]
     # The checkpoint says what it is for (made.json): the held-out tasks, the base's evaluation settings.
     made = json.loads((ckpt / "made.json").read_text())
-    base_eval = json.loads((pathlib.Path(__file__).parents[2] / "pretrained" / "pi05_mw_base" / "made.json")
+    base_eval = json.loads((pathlib.Path(__file__).parents[1] / "pretrained" / "pi05_mw_base" / "made.json")
                            .read_text())["evaluation"]
     assert made["evaluation"] == {**base_eval, "tasks": list(heldout), "policy_config": "priorvla_mw"}
     assert made["config"] == "priorvla_mw" and made["model"]["dtype"] == "float32"
@@ -150,7 +150,7 @@ def _readme_command(prefix: str) -> list[str]:
     """The flags of README.md's documented command that starts with `prefix`."""
     import shlex
 
-    readme = (pathlib.Path(__file__).parents[2] / "README.md").read_text().splitlines()
+    readme = (pathlib.Path(__file__).parents[1] / "README.md").read_text().splitlines()
     (line,) = [x for x in readme if x.startswith(prefix)]
     return shlex.split(line.split("#")[0])[len(shlex.split(prefix)):]
 

@@ -9,7 +9,7 @@ import pytest
 
 from priorvla_jax.training import config as config_lib
 
-REPO = pathlib.Path(__file__).parents[2]
+REPO = pathlib.Path(__file__).parents[3]
 BASE = REPO / config_lib.SIM_BASE_DIR
 EVAL_SEEDS_FROM = 10_000  # scripts/evaluate.py's default seeds start here
 
