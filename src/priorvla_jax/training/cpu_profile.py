@@ -5,7 +5,7 @@ HLO instruction; the compiled program's text (`compiled.as_text()`) says what ea
 shape, the fused computation it calls) and, in its metadata, which JAX operation it came from. `summarise`
 adds the events' durations (over all XLA threads, per step) by op category and by "kind": forward or
 backward (JAX's `transpose(jvp(...))`) or neither (the optimiser), tower, and the source operation.
-Used by `scripts/benchmark_training.py --profile` (docs/training.md).
+Used by `scripts/perf/training.py --profile` (docs/training.md).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ XLA on the CPU allocates a step's large temporaries afresh every step; with the 
 on `madvise` (the Debian default) each of them is faulted in 4 KiB at a time, which measured ~30% of a training
 step here (perf: the kernel's page-fault path). glibc >= 2.35 reads `GLIBC_TUNABLES=glibc.malloc.hugetlb=1`
 at process start and then madvises its heap for huge pages: the Meta-World base's step went from ~800 ms to
-~480-530 ms on a 2-core machine (scripts/benchmark_training.py, docs/metaworld.md). The tunable is read only
+~480-530 ms on a 2-core machine (scripts/perf/training.py, docs/metaworld.md). The tunable is read only
 when the process starts, so a script that wants it re-executes itself once with it set.
 """
 

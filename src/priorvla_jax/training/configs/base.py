@@ -77,7 +77,7 @@ class TrainConfig:
     mask_padded_actions: bool = False
     # Overlap data and compute: iterate the loader's prefetched batches, put the next batch on the device
     # while a step runs and read metrics lagged (finite check) or at log/save steps. False: the synchronous
-    # loop (batch_at between steps, metrics read every step), kept for scripts/benchmark_training.py.
+    # loop (batch_at between steps, metrics read every step), kept for scripts/perf/training.py.
     pipelined_loop: bool = True
     # The train step with unrolled layer loops and the CPU ops (`Pi05Config.unroll_layers`, `.cpu_ops`;
     # parameters and math unchanged): on the CPU at the sim / Meta-World widths 1.3-1.6x faster

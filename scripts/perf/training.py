@@ -1,16 +1,16 @@
-"""Benchmark: one training step of PriorVLA vs pi0.5 full fine-tuning, side by side in one process.
+"""Speed and memory: one training step of PriorVLA vs pi0.5 full fine-tuning, side by side in one process.
 
-    python scripts/benchmark_training.py                       # CPU: tiny configs, step-time ratio
-    python scripts/benchmark_training.py --memory-only --base-config robotwin_standard --batch 32
+    python scripts/perf/training.py                            # CPU: tiny configs, step-time ratio
+    python scripts/perf/training.py --memory-only --base-config robotwin_standard --batch 32
                                                                # full size: compiled memory, no allocation
-    python scripts/benchmark_training.py --loop                # the whole training loop on the sim demos:
+    python scripts/perf/training.py --loop                     # the whole training loop on the sim demos:
                                                                # synchronous vs pipelined steps/s
-    python scripts/benchmark_training.py --base-config mw --batch 32 --paths
+    python scripts/perf/training.py --base-config mw --batch 32 --paths
                                                                # the CPU step: reference vs current code path,
                                                                # GFLOP/s next to the fp32 matmul rate
-    python scripts/benchmark_training.py --base-config mw --batch 32 --profile /tmp/step_trace
+    python scripts/perf/training.py --base-config mw --batch 32 --profile /tmp/step_trace
                                                                # where the base's step time goes, by op
-    python scripts/benchmark_training.py --loop --loop-configs pi05_mw_base priorvla_mw --loop-modes reference pipelined
+    python scripts/perf/training.py --loop --loop-configs pi05_mw_base priorvla_mw --loop-modes reference pipelined
                                                                # the Meta-World loops, reference vs current step
 
 Loop: `trainer.train` on the real LeRobot pipeline (the pretraining demos, data/aloha_sim_hard_train, and
@@ -340,7 +340,7 @@ def main(
     profile: str | None = None,
     profile_reference: bool = False,
 ) -> None:
-    """Benchmark: one training step of PriorVLA vs pi0.5 full fine-tuning, side by side in one process.
+    """Speed and memory: one training step of PriorVLA vs pi0.5 full fine-tuning, side by side in one process.
 
     Args:
         base_config: the config-name suffix shared by `pi05_full_<x>` and `priorvla_<x>` (tiny, robotwin_standard).
@@ -348,7 +348,7 @@ def main(
         repeats: timed steps per model after warm-up.
         memory_only: skip timing; report compiled memory (use at full size).
         json_out: also write the figures as JSON here.
-        loop: benchmark the whole training loop on the sim demos instead (synchronous vs pipelined).
+        loop: time the whole training loop on the sim demos instead (synchronous vs pipelined).
         loop_steps: timed steps per loop run (after the warm-up window).
         loop_warmup: steps of the first log window (compilation), not timed.
         loop_root: the LeRobot dataset the loops read (default: the sim pretraining demos for the sim configs,
@@ -445,4 +445,4 @@ if __name__ == "__main__":
 
     reexec_with_huge_pages()  # as train.py: the step times are those of the entry points
 
-    run_cli(main, prog="benchmark_training.py")
+    run_cli(main, prog="perf/training.py")

@@ -1,7 +1,7 @@
-"""Serving benchmark: round-trip latency (p50, p99) and requests/s through a real `serve_policy.py`
+"""Serving speed: round-trip latency (p50, p99) and requests/s through a real `serve_policy.py`
 process with 1 and 4 concurrent clients, against the bare in-process `Policy.infer` time.
 
-    python scripts/benchmark_serving.py [--config priorvla_tiny] [--checkpoint DIR] [--requests 200]
+    python scripts/perf/serving.py [--config priorvla_tiny] [--checkpoint DIR] [--requests 200]
 
 Without --checkpoint, a random checkpoint of the config is written to a temporary folder. Each client
 sends the golden openpi ALOHA-real request (4 cameras at 224x224, ~600 KB) if the shared folder is there,
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO_ROOT / "src"))
 
 
@@ -115,7 +115,8 @@ def start_server(config: str, checkpoint: pathlib.Path, max_batch: int, log: pat
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="perf/serving.py", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", default="priorvla_tiny")
     parser.add_argument("--checkpoint", default=None)
     parser.add_argument("--requests", type=int, default=200, help="requests per client")
@@ -130,7 +131,8 @@ def main() -> None:
 
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="bench_serving_"))
     if args.checkpoint is None:
-        from tiny_checkpoint import write_random_checkpoint  # scripts/, on sys.path as this script's folder
+        sys.path.insert(0, str(REPO_ROOT / "scripts"))
+        from tiny_checkpoint import write_random_checkpoint  # scripts/tiny_checkpoint.py
 
         checkpoint = write_random_checkpoint(args.config, tmp / "ckpt")
     else:

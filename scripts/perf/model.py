@@ -1,7 +1,7 @@
-"""Benchmark: `sample_actions` of PriorVLA vs pi0.5, side by side in one process on the same config.
+"""Speed and FLOPs: `sample_actions` of PriorVLA vs pi0.5, side by side in one process on the same config.
 
-    python scripts/benchmark_model.py                                  # CPU, tiny config
-    python scripts/benchmark_model.py --base pi05 --dtype bfloat16     # full size (a GPU session)
+    python scripts/perf/model.py                                  # CPU, tiny config
+    python scripts/perf/model.py --base pi05 --dtype bfloat16     # full size (a GPU session)
 
 Reports, for each model: the median wall time of the jitted sampler (after warm-up), and FLOPs from XLA's
 cost analysis, separately for the prefix pass (OBS [+ SQ] into the KV cache) and one denoising step (the
@@ -94,7 +94,7 @@ def main(
     json_out: str | None = None,
     flops_only: bool = False,
 ) -> None:
-    """Benchmark: `sample_actions` of PriorVLA vs pi0.5, side by side in one process on the same config.
+    """Speed and FLOPs: `sample_actions` of PriorVLA vs pi0.5, side by side in one process on the same config.
 
     Args:
         base: registered base model config (pi05_tiny on CPU, pi05 for full size).
@@ -150,4 +150,4 @@ def main(
 if __name__ == "__main__":
     import tyro  # imported here so that GPU machines without tyro can call main() directly
 
-    tyro.cli(main)
+    tyro.cli(main, prog="perf/model.py")

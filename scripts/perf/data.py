@@ -7,7 +7,7 @@
    batches; if the model package cannot be imported, a stand-in jitted function (matmuls of similar
    FLOPs) is timed instead and the report says so.
 
-    python scripts/benchmark_data.py --episodes 8 --frames 60 --batch 8 --steps 6 --workers 2
+    python scripts/perf/data.py --episodes 8 --frames 60 --batch 8 --steps 6 --workers 2
 """
 
 from __future__ import annotations
@@ -106,7 +106,8 @@ def time_train_step(batch_dict, steps: int) -> tuple[float, str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="perf/data.py", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=8)
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--batch", type=int, default=8)
