@@ -48,6 +48,7 @@ ENTRY_POINTS: dict[str, str | None] = {
     "priorvla_jax.data.tiny_tokenizer": None,
     "priorvla_jax.sim.metaworld.prompt_tokenizer": None,
     "priorvla_jax.summary": None,
+    "priorvla_jax.tiny_checkpoint": None,
     "scripts/perf/data.py": None,
     "scripts/perf/model.py": None,
     "scripts/perf/serving.py": None,
@@ -65,7 +66,6 @@ ENTRY_POINTS: dict[str, str | None] = {
     "scripts/quickstart.py": None,
     "scripts/render_mask.py": None,
     "scripts/grid.py": None,
-    "scripts/tiny_checkpoint.py": None,
     "scripts/upsample_run.py": None,
 }
 # Packages whose `python -m` commands are this project's (the docs also show pytest's, venv's, lerobot's).

@@ -131,8 +131,7 @@ def main() -> None:
 
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="bench_serving_"))
     if args.checkpoint is None:
-        sys.path.insert(0, str(REPO_ROOT / "scripts"))
-        from tiny_checkpoint import write_random_checkpoint  # scripts/tiny_checkpoint.py
+        from priorvla_jax.tiny_checkpoint import write_random_checkpoint
 
         checkpoint = write_random_checkpoint(args.config, tmp / "ckpt")
     else:

@@ -12,7 +12,7 @@ import pytest
 
 from priorvla_jax.models import model_configs, priorvla, tree_paths
 from priorvla_jax.models import token_groups as tg
-from scripts.tiny_checkpoint import nondegenerate
+from priorvla_jax.tiny_checkpoint import nondegenerate
 
 TOL = 1e-5
 

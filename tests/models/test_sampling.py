@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from priorvla_jax.models import model_configs, pi05
-from scripts.tiny_checkpoint import nondegenerate
+from priorvla_jax.tiny_checkpoint import nondegenerate
 
 
 @pytest.fixture(scope="module")

@@ -120,7 +120,7 @@ INERT = {"priorvla_no_mq": {"prior_expert", "prior_projections"}, "priorvla_no_q
 def tiny_superset():
     """Non-degenerate parameters of the full tiny PriorVLA: every other variant's tree but LoRA's is a
     subset of it (one init instead of eleven)."""
-    from scripts.tiny_checkpoint import nondegenerate
+    from priorvla_jax.tiny_checkpoint import nondegenerate
 
     model = specs.build_model(variants.get_variant("priorvla", model_configs.get_model_config("pi05_tiny")))
     return tree_paths.flatten(nondegenerate(jax.jit(model.init)(jax.random.key(0)), seed=1))
@@ -132,8 +132,8 @@ def test_tiny_variant_behaviour(name, make_observation, tiny_superset):
     variant routes to v_t (inert ones, e.g. the PE without Motor Queries, get exactly zero: it is not run),
     exactly the expected groups train (e.g. Frozen ViT: SigLIP is on the path but frozen), and sampling is
     finite."""
+    from priorvla_jax.tiny_checkpoint import nondegenerate
     from priorvla_jax.training import state as state_lib
-    from scripts.tiny_checkpoint import nondegenerate
 
     base = model_configs.get_model_config("pi05_tiny")
     assert base.vlm.depth >= 2

@@ -188,7 +188,7 @@ def decoded_golden(decoded):
 @pytest.fixture(scope="session")
 def serving_checkpoint(tmp_path_factory) -> pathlib.Path:
     """One random checkpoint for the three tiny configs (same model): params + three assets folders."""
-    from scripts.tiny_checkpoint import write_random_checkpoint, write_random_norm_stats
+    from priorvla_jax.tiny_checkpoint import write_random_checkpoint, write_random_norm_stats
 
     out = tmp_path_factory.mktemp("serving_ckpt")
     write_random_checkpoint("priorvla_tiny", out, seed=CKPT_SEED)

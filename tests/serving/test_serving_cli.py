@@ -44,7 +44,7 @@ def test_unknown_config(tmp_path, capsys):
 
 
 def test_checkpoint_of_another_config(tmp_path, capsys):
-    from scripts.tiny_checkpoint import write_random_checkpoint
+    from priorvla_jax.tiny_checkpoint import write_random_checkpoint
 
     write_random_checkpoint("priorvla_tiny", tmp_path, seed=0)
     err = _fails_with_one_message(capsys, ["--config", "pi05_full_tiny", "--checkpoint", str(tmp_path)])

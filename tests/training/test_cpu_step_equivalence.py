@@ -16,10 +16,10 @@ import pytest
 
 from priorvla_jax.models import lora, siglip
 from priorvla_jax.models.observation import Observation
+from priorvla_jax.tiny_checkpoint import nondegenerate
 from priorvla_jax.training import config as config_lib
 from priorvla_jax.training import sources, trainer
 from priorvla_jax.training import state as state_lib
-from scripts.tiny_checkpoint import nondegenerate
 
 STEPS = 100
 BATCH = 4

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from priorvla_jax.models import param_labels, params_io, tree_paths
+from priorvla_jax.tiny_checkpoint import nondegenerate
 from priorvla_jax.training import checkpoints, sources, trainer
 from priorvla_jax.training import config as config_lib
 from priorvla_jax.training import optimizer as optimizer_lib
 from priorvla_jax.training import state as state_lib
-from scripts.tiny_checkpoint import nondegenerate
 
 
 def tiny_config(tmp_path, name="priorvla_tiny", **overrides):

@@ -16,7 +16,7 @@ SCRIPT = textwrap.dedent(
     """
     import dataclasses, json, sys
     import jax, numpy as np
-    from scripts.tiny_checkpoint import nondegenerate
+    from priorvla_jax.tiny_checkpoint import nondegenerate
     from priorvla_jax.training import config as C, sources, trainer
 
     out_dir = sys.argv[1]

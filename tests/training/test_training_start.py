@@ -12,9 +12,9 @@ import pytest
 from priorvla_jax.data.compute_norm_stats import compute_norm_stats
 from priorvla_jax.data.errors import NormStatsError
 from priorvla_jax.data.lerobot_source import DatasetSpec
+from priorvla_jax.tiny_checkpoint import nondegenerate
 from priorvla_jax.training import checkpoints, sources, trainer
 from priorvla_jax.training import config as config_lib
-from scripts.tiny_checkpoint import nondegenerate
 
 NAME = "priorvla_tiny_libero_start_test"
 

@@ -14,11 +14,11 @@ import pytest
 
 from priorvla_jax.models import model as model_lib
 from priorvla_jax.models.observation import Observation
+from priorvla_jax.tiny_checkpoint import nondegenerate
 from priorvla_jax.training import config as config_lib
 from priorvla_jax.training import optimizer as optimizer_lib
 from priorvla_jax.training import sources, trainer
 from priorvla_jax.training import state as state_lib
-from scripts.tiny_checkpoint import nondegenerate
 
 
 @pytest.fixture(scope="module")

@@ -120,7 +120,7 @@ def random_prior_expert(pretrained: dict, seed: int) -> dict:
     branch works at the pretrained one's scale. A fresh model's initialisers would not do: openpi
     zero-initialises the adaRMS modulation, which makes every PE layer the identity (MQ would read
     constants). A constant leaf has no spread to match (a from-scratch base's zero modulation kernels and
-    biases); it gets what `nondegenerate` (scripts/tiny_checkpoint.py) draws: kernels N(0, 1/fan_in), biases N(0, 0.05^2),
+    biases); it gets what `nondegenerate` (`priorvla_jax.tiny_checkpoint`) draws: kernels N(0, 1/fan_in), biases N(0, 0.05^2),
     scales c + N(0, 0.1^2). Only the PE's own leaves are drawn (one key per leaf, from `seed`).
     """
     key = jax.random.key(seed)

@@ -1,8 +1,10 @@
-"""Random (non-degenerate) parameters and checkpoint directories for tests, demos and benchmarks.
+"""Random (non-degenerate) parameters and checkpoint directories for tests, demos and speed measurements.
 
-    python scripts/tiny_checkpoint.py --config priorvla_tiny --out /tmp/ckpt_tiny
+    python -m priorvla_jax.tiny_checkpoint --config priorvla_tiny --out /tmp/ckpt_tiny
 
-(The tests import it as `scripts.tiny_checkpoint`; scripts/benchmark_serving.py as `tiny_checkpoint`.)
+(The tests and scripts/perf/serving.py import it as `priorvla_jax.tiny_checkpoint`. It sits at the package's
+top, beside summary.py and grid.py, because it reaches across the subpackages: it reads a training config to
+build the model and the policy, and writes params (models) and norm stats (data).)
 
 Layout (what training writes and `Policy.from_checkpoint` reads):
     <out>/params/                           Orbax `{"params": tree}` (openpi's layout)
@@ -103,4 +105,4 @@ def main(config: str, out: str, seed: int = 0, also_stats_for: tuple[str, ...] =
 if __name__ == "__main__":
     from priorvla_jax.errors import run_cli
 
-    run_cli(main, prog="tiny_checkpoint.py")
+    run_cli(main, prog="python -m priorvla_jax.tiny_checkpoint")
