@@ -234,7 +234,7 @@ class _RecordingEnv:
         self.t, self.executed = 0, []
         return {"t": 0}
 
-    def step(self, action):
+    def step(self, action, observe=True):
         self.executed.append(np.asarray(action))
         self.t += 1
         from priorvla_jax.sim.episode import StepResult
@@ -296,3 +296,63 @@ def test_checkpoint_is_evaluated_in_process_and_pinned(tmp_path):
         ev.evaluate(dataclasses_replace(config, checkpoint=str(other)), log=lambda _: None)
     with pytest.raises(FileNotFoundError, match="no params/ in"):
         dataclasses_replace(config, checkpoint=str(tmp_path))
+
+
+# --- several episodes at once ---
+class _AlwaysObserving:
+    """An env whose every step renders its request (the loop before it rendered only what the policy sees)."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def step(self, action, observe=True):
+        return self.env.step(action, observe=True)
+
+
+def test_episodes_at_once_are_the_episodes_one_at_a_time():
+    """Five Meta-World episodes (two tasks, Easy and Hard) against a policy whose chunk depends on the request's
+    state, image pixels and noise_seed: three at once in lockstep (batched calls, slots handed on, an env per
+    slot remade when the task changes, nothing rendered between queries) give the records and every query's
+    request of one at a time with an env that renders every step."""
+    from priorvla_jax.sim.metaworld import benchmark
+
+    bench = benchmark.BENCHMARK
+
+    def policy(seen, batches):
+        def infer_batch(requests):
+            batches.append(len(requests))
+            out = []
+            for r in requests:
+                digest = (r["state"].tobytes(), r["images"]["corner"].tobytes(), r["prompt"])
+                assert r["noise_seed"] not in seen, "a noise seed was drawn twice"
+                seen[r["noise_seed"]] = digest
+                rng = np.random.default_rng(r["noise_seed"])
+                pixels = r["images"]["corner"].mean() / 255.0
+                chunk = np.tanh(rng.normal(size=(6, 4)) + pixels - r["state"][None, :])
+                out.append({"actions": chunk.astype(np.float32)})
+            return out
+        return infer_batch
+
+    def make(key, eager):
+        task, mode = key
+        env = bench.make_env(task, mode, "eval", ("corner",), 48, 48, 30, None)
+        return _AlwaysObserving(env) if eager else env
+
+    specs = [rollout.EpisodeSpec(key=(t, m, s), env_key=(t, m), task=t, mode=m, seed=s)
+             for t, m, s in [("reach", "easy", 3), ("reach", "easy", 4), ("reach", "hard", 3),
+                             ("drawer-open", "easy", 3), ("drawer-open", "hard", 5)]]
+    runs = {}
+    for n, eager in ((1, True), (3, False)):
+        seen, batches, records = {}, [], {}
+        rollout.run_episodes(specs, lambda key, e=eager: make(key, e), policy(seen, batches), n,
+                             lambda spec, record, frames, out=records: out.__setitem__(spec.key, record),
+                             k=4, action_dim=4, noise_seeds=True)
+        runs[n] = (seen, batches, {key: {f: v for f, v in r.items() if f != "wall_s"} for key, r in records.items()})
+    (seen1, batches1, records1), (seen3, batches3, records3) = runs[1], runs[3]
+    assert set(batches1) == {1} and max(batches3) == 3 and sum(batches3) == sum(batches1)
+    assert records3 == records1 and len(records1) == len(specs)
+    assert seen3 == seen1 and len(seen1) == sum(r["queries"] for r in records1.values())
+    assert all(r["steps"] == 30 or r["success"] for r in records1.values())

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 import contextlib
+import dataclasses
 import json
 import pathlib
 import shutil
@@ -187,49 +188,76 @@ def read_staged(path: pathlib.Path, cameras: tuple[str, ...]) -> tuple[str, np.n
         c: img.transpose(0, 2, 3, 1) for c, img in images.items()}
 
 
-def _features(states: np.ndarray, actions: np.ndarray, images: dict) -> dict:
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """The dataset's feature names: LeRobot's convention by default; a benchmark whose public data uses other
+    names (openpi's LIBERO data: image, wrist_image, state, actions) gives its own, so that its configs read
+    ours as they read theirs.
+
+    Attributes:
+        image_key: a camera's image feature, "{camera}" replaced by the camera's name.
+        state_key: the state feature.
+        action_key: the action feature.
+        image_names: the image features' axis names.
+        state_names: the state feature's names (None: unnamed).
+        action_names: the action feature's names (None: unnamed).
+    """
+
+    image_key: str = "observation.images.{camera}"
+    state_key: str = "observation.state"
+    action_key: str = "action"
+    image_names: tuple[str, ...] = ("height", "width", "channels")
+    state_names: tuple[str, ...] | None = None
+    action_names: tuple[str, ...] | None = None
+
+
+LEROBOT = Layout()
+
+
+def _features(states: np.ndarray, actions: np.ndarray, images: dict, layout: Layout) -> dict:
     """LeRobot features of one episode's arrays (as read_staged returns them)."""
+    names = lambda n: None if n is None else list(n)  # noqa: E731  (LeRobot stores lists)
     return {
-        **{f"observation.images.{c}": {"dtype": "image", "shape": img.shape[1:], "names": ["height", "width", "channels"]}
-           for c, img in images.items()},
-        "observation.state": {"dtype": "float32", "shape": states.shape[1:], "names": None},
-        "action": {"dtype": "float32", "shape": actions.shape[1:], "names": None},
+        **{layout.image_key.format(camera=c): {"dtype": "image", "shape": img.shape[1:],
+                                               "names": list(layout.image_names)} for c, img in images.items()},
+        layout.state_key: {"dtype": "float32", "shape": states.shape[1:], "names": names(layout.state_names)},
+        layout.action_key: {"dtype": "float32", "shape": actions.shape[1:], "names": names(layout.action_names)},
     }
 
 
 def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple[str, ...], repo_id: str, *,
-                  fps: float) -> None:
+                  fps: float, layout: Layout = LEROBOT) -> None:
     """LeRobot v3.0 dataset (lerobot's own writer) from staged successful episodes, in the given order.
 
     Frame t of an episode holds the request seen before step t (its state and images) and the action taken
     at t; the features (state and action sizes, image sizes) are the first episode's, and every other
-    episode must have the same. fps: the simulator's control rate (the benchmark's). Written into
-    the staging folder, then renamed to `root` (publishing)."""
+    episode must have the same. fps: the simulator's control rate (the benchmark's). layout: the feature
+    names. Written into the staging folder, then renamed to `root` (publishing)."""
     if not staged:
         raise SettingError(f"no staged episodes to write to {root}")
     with publishing(root) as partial:
-        _write_lerobot(partial, staged, cameras, repo_id, fps)
+        _write_lerobot(partial, staged, tuple(cameras), repo_id, fps, layout)
 
 
 def _write_lerobot(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple[str, ...], repo_id: str,
-                   fps: int) -> None:
+                   fps: float, layout: Layout) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     ds, features = None, None
     for path in staged:
-        prompt, states, actions, images = read_staged(path, tuple(cameras))
+        prompt, states, actions, images = read_staged(path, cameras)
         if ds is None:
-            features = _features(states, actions, images)
+            features = _features(states, actions, images, layout)
             # PNG encoding on writer threads overlaps the rest of LeRobot's per-frame work.
             ds = LeRobotDataset.create(repo_id, fps=fps, features=features, root=root, use_videos=False,
                                        image_writer_threads=IMAGE_WRITER_THREADS)
-        elif (shapes := _features(states, actions, images)) != features:
+        elif (shapes := _features(states, actions, images, layout)) != features:
             raise SettingError(f"staged episode {path} has the features {shapes}, expected the first episode's "
                              f"({staged[0]}) {features}")
         for t in range(len(states)):
-            frame = {f"observation.images.{c}": images[c][t] for c in cameras}
-            frame["observation.state"] = states[t]
-            frame["action"] = actions[t]
+            frame = {layout.image_key.format(camera=c): images[c][t] for c in cameras}
+            frame[layout.state_key] = states[t]
+            frame[layout.action_key] = actions[t]
             frame["task"] = prompt
             ds.add_frame(frame)
         ds.save_episode()

@@ -12,7 +12,10 @@ from priorvla_jax.errors import SettingError
 
 @dataclasses.dataclass(frozen=True)
 class StepResult:
-    observation: dict
+    """What an env's step(action, observe) returns. observation: the request after the step; None when the
+    step was asked not to observe (nothing rendered: the episode loop renders only what the policy sees)."""
+
+    observation: dict | None
     reward: int
     success: bool
     done: bool

@@ -13,7 +13,9 @@ first; the unset ones are the policy's own (the "evaluation" of its made.json, w
 metadata), then the benchmark's defaults. A folder being resumed keeps its recorded settings.
 
 Episodes are (task, mode, seed): every seed of `seeds` runs in every scene mode (easy; hard with the `eval`
-appearance pool) for every task. The output folder holds
+appearance pool) for every task. `num_envs` of them run at once (rollout.run_episodes: lockstep, one batched
+policy call per round); every query carries a noise_seed derived from its episode, so an episode's record
+is the same one at a time or N at once, resumed or not. The output folder holds
   episodes.jsonl      one line per finished episode, appended as it finishes (the run is resumable: finished
                       (task, mode, seed) episodes are not rerun)
   settings.json       the settings that define the episodes; a rerun with other settings is refused
@@ -32,12 +34,12 @@ from collections.abc import Callable
 import dataclasses
 import json
 import pathlib
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from priorvla_jax.errors import SettingError, UserError
-from priorvla_jax.sim import appearance, benchmarks
+from priorvla_jax.sim import appearance, benchmarks, rollout
 from priorvla_jax.sim.episode import check_seed
 from priorvla_jax.sim.episode_log import (
     append_record,
@@ -48,7 +50,7 @@ from priorvla_jax.sim.episode_log import (
     record_settings,
 )
 from priorvla_jax.sim.media import plot_success_rates, video_support, write_video
-from priorvla_jax.sim.rollout import EpisodeProgress, episode_name, run_episode
+from priorvla_jax.sim.rollout import EpisodeProgress, EpisodeSpec, episode_name
 from priorvla_jax.sim.stats import summarize, summarize_groups
 
 MODES = ("easy", "hard")
@@ -97,6 +99,13 @@ class EvalConfig:
         policy_config: the config the checkpoint was trained with (with `checkpoint`); None: the
             benchmark's base config.
         num_denoise_steps: Euler steps of the flow-matching sampler (with `checkpoint`; the server's default).
+        num_envs: episodes run at once, in lockstep: one batched policy call per round (in process; over the
+            server, one connection per env, which a server started with --max-batch batches). The records do
+            not depend on it (with noise "episode").
+        noise: "episode": every request carries a noise_seed derived from its episode and query index, so an
+            episode's outcome is a function of the policy, the settings and (task, mode, seed) alone;
+            "server": the policy draws the noise (openpi's servers ignore noise_seed; folders evaluated before
+            noise seeds). None: a resumed folder's, else "episode".
     """
 
     benchmark: str | None = None
@@ -122,6 +131,8 @@ class EvalConfig:
     checkpoint: str | None = None
     policy_config: str | None = None
     num_denoise_steps: int = 10
+    num_envs: int = 1
+    noise: Literal["episode", "server"] | None = None
 
     def __post_init__(self):
         if self.benchmark is not None and self.benchmark not in benchmarks.NAMES:
@@ -133,6 +144,10 @@ class EvalConfig:
             raise SettingError(f"EvalConfig.seeds must be a non-empty list of distinct seeds, got {self.seeds}")
         for s in self.seeds:
             check_seed(s)
+        if self.num_envs < 1:
+            raise SettingError(f"EvalConfig.num_envs must be positive, got {self.num_envs}")
+        if self.noise not in (None, "episode", "server"):
+            raise SettingError(f"EvalConfig.noise must be 'episode' or 'server', got {self.noise!r}")
         if self.execute_steps is not None and self.execute_steps < 1:
             raise SettingError(f"EvalConfig.execute_steps must be positive, got {self.execute_steps}")
         if self.temporal_ensemble is not None and not (np.isfinite(self.temporal_ensemble) and self.temporal_ensemble >= 0):
@@ -142,6 +157,8 @@ class EvalConfig:
                                     "scripts/pretrain_*_base.py or a training checkpoint's step folder)")
         if self.benchmark is not None:
             bench = self.bench
+            if bench.make_env is None:
+                raise SettingError(f"{bench.name} is evaluated by its own protocol: python {bench.client}")
             bad_tasks = [t for t in self.tasks or () if t not in bench.tasks]
             if self.tasks is not None and (not self.tasks or bad_tasks or len(set(self.tasks)) != len(self.tasks)):
                 raise SettingError(f"EvalConfig.tasks must be distinct {bench.name} tasks from {bench.tasks}, got {self.tasks}")
@@ -165,7 +182,7 @@ class EvalConfig:
     @property
     def resolved_fields_set(self) -> bool:
         return (self.benchmark is not None and self.tasks is not None and self.video_camera is not None
-                and self.policy_config is not None and all(
+                and self.policy_config is not None and self.noise is not None and all(
                     getattr(self, f) is not None for f in POLICY_SETTINGS if f != "temporal_ensemble"))
 
     def resolved(self, policy_settings: dict | None = None) -> EvalConfig:
@@ -182,7 +199,7 @@ class EvalConfig:
                 fill[f] = tuple(value) if f == "cameras" else value
         tasks = self.tasks or tuple(policy_settings.get("tasks") or ()) or bench.base_tasks
         return dataclasses.replace(
-            self, benchmark=benchmark, tasks=tasks,
+            self, benchmark=benchmark, tasks=tasks, noise=self.noise or "episode",
             video_camera=self.video_camera or bench.video_camera,
             policy_config=self.policy_config or policy_settings.get("policy_config") or bench.policy_config, **fill)
 
@@ -201,7 +218,9 @@ class EvalConfig:
             ensemble["policy_config"], ensemble["num_denoise_steps"] = self.policy_config, self.num_denoise_steps
         # ALOHA folders written before there were benchmarks have no "benchmark" key; they still resume.
         bench = {} if self.benchmark == "aloha" else {"benchmark": self.benchmark}
-        return {**bench, "execute_steps": self.execute_steps, **ensemble, "max_steps": self.max_steps,
+        # Folders evaluated before noise seeds have no "noise" key: the server drew the noise.
+        noise = {} if self.noise == "server" else {"noise": self.noise}
+        return {**bench, **noise, "execute_steps": self.execute_steps, **ensemble, "max_steps": self.max_steps,
                 "height": self.height, "width": self.width, "cameras": list(self.cameras), "hard_pool": self.hard_pool,
                 "prompt": self.prompt}
 
@@ -275,14 +294,61 @@ def checkpoint_settings(config: EvalConfig) -> dict:
     return {"policy_config": name, **evaluation_settings(name, config.checkpoint)}
 
 
+def batch_sizes(num_envs: int) -> tuple[int, ...]:
+    """The batch sizes an in-process policy compiles for num_envs episodes at once (fewer running pad up)."""
+    return tuple(sorted({1, num_envs}))
+
+
+def batched(policy) -> Callable[[list[dict]], list[dict | BaseException]]:
+    """An infer_batch (rollout.run_episodes) of an in-process Policy: one model call per round; a request the
+    policy refuses fails its own episode."""
+
+    def infer_batch(requests: list[dict]) -> list[dict | BaseException]:
+        prepared: list = []
+        for r in requests:
+            try:
+                prepared.append(policy.prepare(r))
+            except Exception as err:  # noqa: BLE001  (the episode names it)
+                prepared.append(err)
+        ok = [p for p in prepared if not isinstance(p, BaseException)]
+        replies = iter(policy.run_batch(ok) if ok else [])
+        return [p if isinstance(p, BaseException) else next(replies) for p in prepared]
+
+    return infer_batch
+
+
+def over_connections(clients: list) -> Callable[[list[dict]], list[dict | BaseException]]:
+    """An infer_batch over server connections: the i-th request of a round on the i-th connection, all at once
+    (a server started with --max-batch runs them as one model call)."""
+    import concurrent.futures
+
+    pool = concurrent.futures.ThreadPoolExecutor(len(clients), thread_name_prefix="evaluate-connection")
+
+    def ask(client, request):
+        try:
+            return client.infer(request)
+        except Exception as err:  # noqa: BLE001  (the episode names it)
+            return err
+
+    def infer_batch(requests: list[dict]) -> list[dict | BaseException]:
+        if len(requests) == 1:
+            return [ask(clients[0], requests[0])]
+        return list(pool.map(ask, clients[:len(requests)], requests))
+
+    infer_batch.close = lambda: pool.shutdown(wait=True)
+    return infer_batch
+
+
 def evaluate(
     config: EvalConfig, log: Callable[[str], None] = print, *, infer: Callable[[dict], dict] | None = None,
     metadata: Any = None, progress: bool = False,
+    infer_batch: Callable[[list[dict]], list[dict | BaseException]] | None = None,
 ) -> dict:
     """Runs every episode not yet in `out_dir`, then writes results.json and the plot. Returns the results.
 
     infer: query a policy in this process (e.g. `Policy.infer`, with its `metadata`) instead of the server
-    at `host`/`port`; the requests and replies are the same dicts the websocket carries. Without it,
+    at `host`/`port`; the requests and replies are the same dicts the websocket carries. infer_batch: the
+    same for a round of requests at once (`batched(policy)`; with num_envs > 1). Without either,
     `config.checkpoint` (if set) is loaded as such a policy.
 
     Unset settings are resolved (EvalConfig.resolved) from the folder's recorded settings when it is being
@@ -294,17 +360,20 @@ def evaluate(
     """
     out_dir = pathlib.Path(config.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    client = None
+    clients: list = []
+    if infer is not None and infer_batch is None:
+        infer_batch = rollout.sequential(infer)
     recorded = bound_settings(out_dir)
     if recorded is not None:  # a folder being resumed: its own settings, unless the user's differ (refused below)
+        config = dataclasses.replace(config, noise=config.noise or recorded.get("noise", "server"))
         config = config.resolved({"benchmark": "aloha", **recorded})
-    elif metadata is not None or infer is not None:
+    elif metadata is not None or infer_batch is not None:
         config = config.resolved(policy_settings(metadata))
     elif config.checkpoint is not None:
         config = config.resolved(checkpoint_settings(config))
     else:
-        client = _connect(config, log)
-        metadata = client.get_server_metadata()
+        clients.append(_connect(config, log))
+        metadata = clients[0].get_server_metadata()
         config = config.resolved(policy_settings(metadata))
     try:
         config = dataclasses.replace(config)  # re-validate with every setting known
@@ -317,51 +386,69 @@ def evaluate(
             video_camera = None
         log(f"{config.bench.name}: {len(config.episodes()) - len(pending)} episodes already done, {len(pending)} to run "
             f"(k = {config.execute_steps}, ensemble {config.temporal_ensemble}, {config.height}x{config.width}, "
-            f"cameras {list(config.cameras)}, cap {config.max_steps})")
+            f"cameras {list(config.cameras)}, cap {config.max_steps}, {config.num_envs} at once)")
         if not pending and metadata is None:
             metadata = recorded_metadata(out_dir)
-        if pending and infer is None and client is None and config.checkpoint is not None:
+        if pending and infer_batch is None and not clients and config.checkpoint is not None:
             from priorvla_jax.serving.policy import Policy
 
             policy = Policy.from_checkpoint(config.policy_config, config.checkpoint, param_dtype="float32",
-                                            num_steps=config.num_denoise_steps)
-            infer, metadata = policy.infer, {**policy.metadata, "checkpoint": config.settings()["checkpoint"]}
-        if pending and infer is None and client is None:
-            client = _connect(config, log)
-            metadata = client.get_server_metadata()
+                                            num_steps=config.num_denoise_steps,
+                                            batch_sizes=batch_sizes(min(config.num_envs, len(pending))))
+            metadata = {**policy.metadata, "checkpoint": config.settings()["checkpoint"]}
+            infer_batch = batched(policy)
+        if pending and infer_batch is None:
+            if not clients:
+                clients.append(_connect(config, log))
+                metadata = clients[0].get_server_metadata()
+            clients += [_connect(config, lambda _: None) for _ in range(min(config.num_envs, len(pending)) - 1)]
+            infer_batch = over_connections(clients)
         if pending:
             identity = policy_identity(metadata)
             check_policy(out_dir, identity)
-            _run_pending(config, infer or client.infer, pending, records, out_dir, video_camera, log, progress,
-                         lambda: record_settings(out_dir, config.settings(), tasks=config.tasks, identity=identity))
+            specs = [EpisodeSpec(key=(t, m, s), env_key=(t, m), task=t, mode=m, seed=s) for t, m, s in pending]
+            run_logged(
+                specs, lambda key: config.env(*key), infer_batch, out_dir, records, bench=config.bench,
+                num_envs=config.num_envs, video_camera=video_camera, video_size=config.video_size,
+                video_name=lambda spec: f"{spec.task}_{spec.mode}_seed{spec.seed}.mp4",
+                on_first=lambda: record_settings(out_dir, config.settings(), tasks=config.tasks, identity=identity),
+                describe=lambda spec, r: (f"{episode_name(spec.task, spec.mode, spec.seed)}: success={r['success']} "
+                                          f"steps={r['steps']} max_reward={r['max_reward']}"),
+                log=log, progress=progress, k=config.execute_steps, temporal_ensemble=config.temporal_ensemble,
+                noise_seeds=config.noise == "episode")
     finally:
-        if client is not None:
+        if infer_batch is not None and hasattr(infer_batch, "close"):
+            infer_batch.close()
+        for client in clients:
             client.close()
     return write_results(config, records, out_dir, metadata)
 
 
-def _run_pending(config, infer, pending, records, out_dir, video_camera, log, progress, record_settings_once) -> None:
-    """Runs the pending episodes in order, logging each; settings.json is written when the first finishes (a
-    first attempt that fails earlier leaves the folder unbound)."""
-    envs: dict[tuple[str, str], Any] = {}
-    bar = EpisodeProgress(len(pending), f"{config.bench.name} episodes", progress)
+def run_logged(specs: list[EpisodeSpec], make_env: Callable[[Any], Any],
+               infer_batch: Callable[[list[dict]], list[dict | BaseException]], out_dir: pathlib.Path,
+               records: dict, *, bench: benchmarks.Benchmark, num_envs: int, video_camera: str | None,
+               video_size: tuple[int, int] | None, video_name: Callable[[EpisodeSpec], str],
+               on_first: Callable[[], None], describe: Callable[[EpisodeSpec, dict], str],
+               log: Callable[[str], None], progress: bool, **episode_kwargs) -> None:
+    """Runs the pending episodes (rollout.run_episodes, num_envs at once), each logged to out_dir's
+    episodes.jsonl as it ends (with its video under videos/), so a stopped run resumes after the last one;
+    on_first() when the first ends (the settings bind the folder only once it holds an episode). A
+    record is the episode's own plus its spec's extra fields. Any benchmark's evaluation runs through it."""
+    bar = EpisodeProgress(len(specs), f"{bench.name} episodes", progress)
+
+    def done(spec: EpisodeSpec, record: dict, frames: list) -> None:
+        record = {**record, **spec.extra}
+        if video_camera is not None:
+            write_video(out_dir / "videos" / video_name(spec), frames, bench.fps)
+        if bar.finished == 0:
+            on_first()
+        append_record(out_dir, record)
+        records[spec.key] = record
+        bar.done(record, last=f"{spec.task}/{spec.mode}")
+        log(describe(spec, record))
+
     try:
-        for i, (task, mode, seed) in enumerate(pending):
-            if (task, mode) not in envs:
-                envs[(task, mode)] = config.env(task, mode)
-            record, frames = run_episode(envs[(task, mode)], infer, task, mode, seed, config.execute_steps,
-                                         video_camera, config.video_size, config.temporal_ensemble,
-                                         config.bench.action_dim)
-            if video_camera is not None:
-                write_video(out_dir / "videos" / f"{task}_{mode}_seed{seed}.mp4", frames, config.bench.fps)
-            if i == 0:
-                record_settings_once()
-            append_record(out_dir, record)
-            records[(task, mode, seed)] = record
-            bar.done(record, last=f"{task}/{mode}")
-            log(f"{episode_name(task, mode, seed)}: success={record['success']} steps={record['steps']} "
-                f"max_reward={record['max_reward']}")
+        rollout.run_episodes(specs, make_env, infer_batch, num_envs, done, video_camera=video_camera,
+                             video_size=video_size, action_dim=bench.action_dim, **episode_kwargs)
     finally:
         bar.close()
-        for e in envs.values():
-            e.close()

@@ -90,10 +90,10 @@ class StateRecordingEnv(env_lib.AlohaSimEnv):
         super().__init__(config)
         self.record_at, self.recorded = set(steps), {}
 
-    def step(self, action):
+    def step(self, action, observe=True):
         if self.t in self.record_at:
             self.recorded[self.t] = sim_state(self)
-        return super().step(action)
+        return super().step(action, observe)
 
 
 @pytest.mark.parametrize("task,switches", [("transfer_cube", [150, 250]), ("insertion", [180])])
@@ -120,10 +120,10 @@ def test_takeover_from_the_experts_own_states_succeeds(task, switches):
 
 @pytest.mark.parametrize("temporal_ensemble", [None, 0.01])
 def test_drive_queries_and_snapshots_where_evaluation_goes(temporal_ensemble):
-    """Switch steps that are not multiples of k: drive queries at 0, k, 2k, ... as evaluate.run_episode
+    """Switch steps that are not multiples of k: drive queries at 0, k, 2k, ... as rollout.run_episode
     does (a re-query at a switch would shift every later query), and its snapshots hold the states
     run_episode's rollout of the same policy passes through."""
-    from priorvla_jax.sim import evaluate
+    from priorvla_jax.sim import rollout
 
     k, switches = 25, [60, 130]
     env = make_env("transfer_cube")
@@ -134,7 +134,7 @@ def test_drive_queries_and_snapshots_where_evaluation_goes(temporal_ensemble):
 
     ref_env = StateRecordingEnv(env.config, switches)
     evaluating = QueryRecorder(ref_env, PlanDriver({env.config.task_prompt: plan}, k).infer)
-    evaluate.run_episode(ref_env, evaluating.infer, "transfer_cube", "easy", 0, k,
+    rollout.run_episode(ref_env, evaluating.infer, "transfer_cube", "easy", 0, k,
                          temporal_ensemble=temporal_ensemble)
     ref_env.close()
     assert driving.steps == evaluating.steps[:len(driving.steps)]

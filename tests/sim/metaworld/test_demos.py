@@ -10,6 +10,7 @@ import pytest
 
 from priorvla_jax.sim import demo_writer
 from priorvla_jax.sim.metaworld import demos
+from priorvla_jax.sim.metaworld import env as env_lib
 
 
 def test_demos_are_written_read_back_and_resume(tmp_path, assert_dataset_holds):
@@ -26,7 +27,7 @@ def test_demos_are_written_read_back_and_resume(tmp_path, assert_dataset_holds):
         assert bool(z["success"]) and str(z["prompt"]) == "Press a handle down."
     assert_dataset_holds(root, staged, ("corner",), "test/mw")
     info = json.loads((root / "meta" / "info.json").read_text())
-    assert info["fps"] == demos.FPS == 80 and info["total_episodes"] == 2
+    assert info["fps"] == env_lib.CONTROL_HZ == 80 and info["total_episodes"] == 2
     # The wall time the dataset took is recorded with it.
     spent = demo_writer.demo_seconds(root)
     assert spent is not None and spent > 0 and demo_writer.demo_seconds(tmp_path / "elsewhere") is None

@@ -3,6 +3,7 @@ Meta-World's success; the settings come from the server's metadata; results carr
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 
@@ -66,9 +67,12 @@ def test_expert_replay_succeeds_through_the_client(stub, tmp_path):
     config = ev.EvalConfig(port=server.port, out_dir=str(tmp_path), tasks=(task,), seeds=seeds, connect_timeout=10.0,
                            save_videos=True, video_size=(64, 80))
     results = ev.evaluate(config, log=lambda _: None)
-    assert results["settings"] == {**settings, "hard_pool": "eval", "prompt": None}
+    assert results["settings"] == {**settings, "noise": "episode", "hard_pool": "eval", "prompt": None}
     req = server.requests[0]
-    assert set(req) == {"state", "images", "prompt"} and req["state"].shape == (4,)
+    assert set(req) == {"state", "images", "prompt", "noise_seed"} and req["state"].shape == (4,)
+    # The noise of every query is its episode's and index's (an independent blake2b of the same text).
+    first = hashlib.blake2b(f"{task}/easy/seed {seeds[0]}/query 0".encode(), digest_size=8).digest()
+    assert req["noise_seed"] == int.from_bytes(first, "little") >> 1
     assert {c: v.shape for c, v in req["images"].items()} == {"corner": (3, SIZE, SIZE)}
     assert req["prompt"] == tasks.prompt(task)
     for e in results["episodes"]:

@@ -18,9 +18,6 @@ from priorvla_jax.errors import SettingError
 from priorvla_jax.sim import demo_writer
 from priorvla_jax.sim.demo_writer import open_staging, stage_path, write_dataset
 
-FPS = 50  # ALOHA's control rate (1 / env.CONTROL_DT)
-
-
 # Per-process simulators of worker processes, one per SimConfig.
 _WORKER_ENVS: dict = {}
 
@@ -164,6 +161,6 @@ def generate(
             env.close()
         _WORKER_ENVS.clear()
     print(f"{new} episodes simulated in {time.perf_counter() - t0:.0f} s; writing {len(kept)} to {out}")
-    write_dataset(out, kept, tuple(cameras), repo_id, fps=FPS)
+    write_dataset(out, kept, tuple(cameras), repo_id, fps=env_lib.CONTROL_HZ)
     print(f"done: {out}")
     return out

@@ -24,8 +24,10 @@ import numpy as np
 from priorvla_jax.errors import SettingError
 from priorvla_jax.sim.aloha import scenes
 from priorvla_jax.sim.episode import StepResult, check_seed  # noqa: F401  (ALOHA's users read env.check_seed)
+from priorvla_jax.sim.renderers import Renderers
 
-CONTROL_DT = 0.02  # 50 Hz
+CONTROL_HZ = 50  # one step is 20 ms of gym-aloha's physics
+CONTROL_DT = 1 / CONTROL_HZ
 # Episode length: ACT's and LeRobot's evaluations of these tasks run 400 steps (8 s); gym-aloha registers
 # 300, which left a policy slightly slower than the expert no time to finish. The experts' timings scale
 # with it (experts.TIMING_STEPS).
@@ -157,8 +159,7 @@ class AlohaSimEnv:
         self.seed: int | None = None
         self.t = 0
         self.max_reward = 0
-        self._renderer: mujoco.Renderer | None = None
-        self._view_renderers: dict[tuple[int, int], mujoco.Renderer] = {}  # render_view's, by (H, W)
+        self._renderers: Renderers | None = None
         self._n_substeps = 0
 
     # --- episode ---
@@ -179,8 +180,9 @@ class AlohaSimEnv:
         self.t, self.max_reward = 0, 0
         return self.observation()
 
-    def step(self, action) -> StepResult:
-        """action: [14] (see module docstring). Returns the next request, reward (0..4) and flags."""
+    def step(self, action, observe: bool = True) -> StepResult:
+        """action: [14] (see module docstring). Returns the next request (None unless observe: nothing is rendered),
+        reward (0..4) and flags."""
         if self.data is None:
             raise RuntimeError("AlohaSimEnv.step called before reset(seed)")
         if self.t >= self.config.max_steps:
@@ -195,7 +197,7 @@ class AlohaSimEnv:
         reward = self._contacts.reward(self.data)
         self.max_reward = max(self.max_reward, reward)
         success = reward == MAX_REWARD
-        return StepResult(self.observation(), reward, success, success or self.t >= self.config.max_steps)
+        return StepResult(self.observation() if observe else None, reward, success, success or self.t >= self.config.max_steps)
 
     # --- observations ---
     def state(self) -> np.ndarray:
@@ -205,11 +207,8 @@ class AlohaSimEnv:
 
     def render(self) -> dict[str, np.ndarray]:
         """{aloha camera name: uint8 [3, H, W]} for the configured cameras only."""
-        out = {}
-        for cam in self.config.cameras:
-            self._renderer.update_scene(self.data, camera=CAMERAS[cam])
-            out[cam] = np.ascontiguousarray(self._renderer.render().transpose(2, 0, 1))
-        return out
+        return {cam: np.ascontiguousarray(self._renderers.render(self.data, CAMERAS[cam]).transpose(2, 0, 1))
+                for cam in self.config.cameras}
 
     def render_view(self, camera: str, height: int, width: int) -> np.ndarray:
         """One camera at another size than the policy's, uint8 [H, W, 3] (e.g. rollout videos to watch)."""
@@ -217,11 +216,7 @@ class AlohaSimEnv:
             raise ValueError(f"unknown camera {camera!r}; cameras: {list(CAMERAS)}")
         if self.data is None:
             raise RuntimeError("AlohaSimEnv.render_view called before reset(seed)")
-        renderer = self._view_renderers.get((height, width))
-        if renderer is None:
-            renderer = self._view_renderers[(height, width)] = mujoco.Renderer(self.model, height, width)
-        renderer.update_scene(self.data, camera=CAMERAS[camera])
-        return renderer.render().copy()
+        return self._renderers.render_view(self.data, CAMERAS[camera], height, width)
 
     def observation(self) -> dict:
         return {"state": self.state(), "images": self.render(), "prompt": self.config.task_prompt}
@@ -236,12 +231,9 @@ class AlohaSimEnv:
         return self.data.qpos[16:].reshape(-1, 7).copy()
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-        for renderer in self._view_renderers.values():
-            renderer.close()
-        self._view_renderers = {}
+        if self._renderers is not None:
+            self._renderers.close()
+            self._renderers = None
 
     def _load(self, model: mujoco.MjModel) -> None:
         make_fast(model)
@@ -252,8 +244,7 @@ class AlohaSimEnv:
         bid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)  # noqa: E731
         self._finger_bodies = [(bid(f"vx300s_{arm}/left_finger_link"), bid(f"vx300s_{arm}/right_finger_link"))
                                for arm in ("left", "right")]
-        if self.config.cameras:
-            self._renderer = mujoco.Renderer(model, self.config.height, self.config.width)
+        self._renderers = Renderers(model, self.config.height, self.config.width, enabled=bool(self.config.cameras))
 
 
 def place_objects(poses: np.ndarray, table_dz: float) -> np.ndarray:

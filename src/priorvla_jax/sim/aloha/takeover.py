@@ -227,7 +227,7 @@ def restore(env: env_lib.AlohaSimEnv, snap: Snapshot) -> dict:
 
 def drive(env: env_lib.AlohaSimEnv, infer: Callable[[dict], dict], seed: int, switches: list[int], k: int,
           temporal_ensemble: float | None) -> dict[int, Snapshot]:
-    """Runs the policy from reset(seed) exactly as evaluate.run_episode does (queries at steps 0, k, 2k, ...,
+    """Runs the policy from reset(seed) exactly as rollout.run_episode does (queries at steps 0, k, 2k, ...,
     k actions of each chunk executed, own or ensembled) and snapshots the env at each of `switches` it
     reaches before the episode ends, mid-chunk or not. A switch at 0 is the reset state.
 

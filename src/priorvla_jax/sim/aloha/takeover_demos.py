@@ -179,6 +179,6 @@ def generate(
         raise RuntimeError(f"no successful takeover in {seeds_per_task} seeds per task of {tasks}")
     print(f"{len(kept)} takeovers kept in {time.perf_counter() - t0:.0f} s; writing them"
           f"{f' after {len(demo_files)} demos' if demo_files else ''} to {out}")
-    demo_writer.write_dataset(out, demo_files + kept, tuple(cameras), repo_id, fps=round(1 / env_lib.CONTROL_DT))
+    demo_writer.write_dataset(out, demo_files + kept, tuple(cameras), repo_id, fps=env_lib.CONTROL_HZ)
     print(f"done: {out}")
     return out

@@ -28,14 +28,14 @@ import pathlib
 import time
 from typing import Literal
 
-import numpy as np
-
 from priorvla_jax.errors import UserError
 from priorvla_jax.sim import demo_writer
 
-FPS = 20  # LIBERO's control rate (openpi's LeRobot conversion records 10; its stats do not depend on it)
 CAMERAS = ("image", "wrist_image")  # the dataset's image keys = the env's request cameras
-IMAGE_WRITER_THREADS = 2
+# openpi's LIBERO data's feature names (physical-intelligence/libero), which the LIBERO configs read.
+OPENPI_LAYOUT = demo_writer.Layout(image_key="{camera}", state_key="state", action_key="actions",
+                                   image_names=("height", "width", "channel"), state_names=("state",),
+                                   action_names=("actions",))
 EVAL_RESOLUTION, EVAL_IMAGE_SIZE = 256, 224  # what evaluation renders and sends (evaluate.py, openpi's)
 
 
@@ -45,47 +45,6 @@ class DemoSettingsError(UserError, ValueError):
 
 def stage_name(suite: str, task_id: int) -> str:
     return f"{suite}_task{task_id:02d}"
-
-
-def _features(states: np.ndarray, actions: np.ndarray, images: dict) -> dict:
-    """openpi's LIBERO features for one staged episode's arrays."""
-    return {
-        **{c: {"dtype": "image", "shape": images[c].shape[1:], "names": ["height", "width", "channel"]}
-           for c in CAMERAS},
-        "state": {"dtype": "float32", "shape": states.shape[1:], "names": ["state"]},
-        "actions": {"dtype": "float32", "shape": actions.shape[1:], "names": ["actions"]},
-    }
-
-
-def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], repo_id: str, fps: int = FPS) -> None:
-    """The LeRobot v3.0 dataset (lerobot's own writer) of the staged successful episodes, in order. Frame t
-    holds the request seen before step t (state, images) and the action taken at t. Written into the staging
-    folder, then renamed to `root` (sim/demo_writer.py: publishing)."""
-    if not staged:
-        raise ValueError(f"no staged episodes to write to {root}")
-    with demo_writer.publishing(root) as partial:
-        _write_lerobot(partial, staged, repo_id, fps)
-
-
-def _write_lerobot(root: pathlib.Path, staged: list[pathlib.Path], repo_id: str, fps: int) -> None:
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    ds, features = None, None
-    for path in staged:
-        prompt, states, actions, images = demo_writer.read_staged(path, CAMERAS)
-        shapes = _features(states, actions, images)
-        if ds is None:
-            features = shapes
-            ds = LeRobotDataset.create(repo_id, fps=fps, features=features, root=root, use_videos=False,
-                                       image_writer_threads=IMAGE_WRITER_THREADS)
-        elif shapes != features:
-            raise ValueError(f"staged episode {path} has the features {shapes}, expected the first episode's "
-                             f"({staged[0]}) {features}")
-        for t in range(len(states)):
-            ds.add_frame({"image": images["image"][t], "wrist_image": images["wrist_image"][t],
-                          "state": states[t], "actions": actions[t], "task": prompt})
-        ds.save_episode()
-    ds.finalize()
 
 
 def _simulate_task(config, trials: list[int], num_episodes: int, staging: pathlib.Path) -> list[int]:
@@ -222,6 +181,7 @@ def generate(
     paths = [demo_writer.stage_path(staging, stage_name(suite, t), trial) for t in tasks for trial in kept[t]]
     (staging / "kept.json").write_text(json.dumps({stage_name(suite, t): k for t, k in kept.items()}))
     print(f"simulated in {time.perf_counter() - t0:.0f} s; writing {len(paths)} episodes to {out}", flush=True)
-    write_dataset(out, paths, repo_id)
+    # LIBERO's control rate (openpi's LeRobot conversion records 10; its stats do not depend on it).
+    demo_writer.write_dataset(out, paths, CAMERAS, repo_id, fps=env_lib.CONTROL_HZ, layout=OPENPI_LAYOUT)
     print(f"done: {out} ({time.perf_counter() - t0:.0f} s)")
     return out

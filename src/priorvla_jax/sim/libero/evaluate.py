@@ -8,7 +8,8 @@ the first `replan_steps` (openpi: 5) actions of each returned chunk and asks aga
 check or the suite's step cap (220 / 280 / 300 / 520 / 400 for spatial / object / goal / 10 / 90).
 
 The output folder holds, as the other benchmarks' (sim/evaluate.py, whose episode loop runs here too):
-  episodes.jsonl      one line per finished episode (task name, suite, trial, success, steps, queries);
+  episodes.jsonl      one line per finished episode (task name, task_id, suite, trial, success, steps,
+                      queries; the log's generic key names the suite `mode` and the trial `seed` too);
                       resumable: a rerun skips the finished (task, trial) episodes
   settings.json       what defines an episode; a rerun with other settings is refused
   results.json        per task and for the whole suite: n, successes, rate, 95% Wilson interval
@@ -27,15 +28,14 @@ from typing import Any
 from priorvla_jax.errors import SettingError
 from priorvla_jax.sim import evaluate as sim_evaluate
 from priorvla_jax.sim import rollout
-from priorvla_jax.sim.episode_log import append_record, check_policy, check_settings, load_records, record_settings
+from priorvla_jax.sim.episode_log import check_policy, check_settings, load_records, record_settings
 from priorvla_jax.sim.libero import suites
-from priorvla_jax.sim.media import plot_success_rates, video_support, write_video
+from priorvla_jax.sim.libero.benchmark import BENCHMARK
+from priorvla_jax.sim.media import plot_success_rates, video_support
 from priorvla_jax.sim.stats import summarize, summarize_groups
 
 RESULTS_FILE = sim_evaluate.RESULTS_FILE
 PLOT_FILE = sim_evaluate.PLOT_FILE
-VIDEO_CAMERA = "image"  # agentview, as openpi's client records it
-VIDEO_FPS = 20  # LIBERO's control rate (robosuite's control_freq): the videos play in real time
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,35 +190,24 @@ def evaluate(config: LiberoEvalConfig, log: Callable[[str], None] = print, *,
         client = sim_evaluate.connect(config.host, config.port, config.api_key, config.connect_timeout, log)
         metadata, infer = client.get_server_metadata(), client.infer
     identity = sim_evaluate.policy_identity(metadata)
-    if pending:
-        check_policy(out_dir, identity)
-    names = task_names(config.suite)
-    bar = rollout.EpisodeProgress(len(pending), f"{config.suite} episodes", progress)
     try:
-        for task_id in config.task_ids:
-            todo = [key for key in pending if key[0] == names[task_id]]
-            if not todo:
-                continue
-            env = env_lib.LiberoEnv(config.env_config(task_id))
-            try:
-                for task, suite, trial in todo:
-                    record, frames = rollout.run_episode(
-                        env, infer, task, suite, trial, config.replan_steps, VIDEO_CAMERA if video else None,
-                        config.video_size, None, env_lib.ACTION_DIM)
-                    record["task_id"] = task_id
-                    if video:
-                        write_video(out_dir / "videos" / f"task{task_id:02d}_trial{trial:02d}.mp4", frames,
-                                    VIDEO_FPS)
-                    if bar.finished == 0:
-                        record_settings(out_dir, config.settings(), identity=identity)
-                    append_record(out_dir, record)
-                    records[(task, suite, trial)] = record
-                    bar.done(record)
-                    log(f"{suite} task {task_id} trial {trial}: success={record['success']} steps={record['steps']}")
-            finally:
-                env.close()
+        if pending:
+            check_policy(out_dir, identity)
+            names = task_names(config.suite)
+            ids = {names[i]: i for i in config.task_ids}
+            specs = [rollout.EpisodeSpec(key=(task, suite, trial), env_key=ids[task], task=task, mode=suite, seed=trial,
+                                         extra={"task_id": ids[task], "suite": suite, "trial": trial})
+                     for task, suite, trial in pending]
+            sim_evaluate.run_logged(
+                specs, lambda task_id: env_lib.LiberoEnv(config.env_config(task_id)),
+                rollout.sequential(infer), out_dir, records, bench=BENCHMARK, num_envs=1,
+                video_camera=BENCHMARK.video_camera if video else None, video_size=config.video_size,
+                video_name=lambda spec: f"task{spec.extra['task_id']:02d}_trial{spec.seed:02d}.mp4",
+                on_first=lambda: record_settings(out_dir, config.settings(), identity=identity),
+                describe=lambda spec, r: (f"{spec.mode} task {spec.extra['task_id']} trial {spec.seed}: "
+                                          f"success={r['success']} steps={r['steps']}"),
+                log=log, progress=progress, k=config.replan_steps, temporal_ensemble=None, noise_seeds=False)
     finally:
-        bar.close()
         if client is not None:
             client.close()
     return write_results(config, records, out_dir, metadata)

@@ -16,8 +16,6 @@ import time
 from priorvla_jax.errors import SettingError
 from priorvla_jax.sim import demo_writer
 
-FPS = 80  # Meta-World's control rate (5 substeps of 2.5 ms)
-
 
 def stage_name(task: str, mode: str) -> str:
     return f"{task}_{mode}"
@@ -131,7 +129,7 @@ def generate(
     paths = [demo_writer.stage_path(staging, stage_name(*c), s) for c in cells for s in kept[c]]
     (staging / "kept.json").write_text(json.dumps({stage_name(*c): k for c, k in kept.items()}))
     print(f"simulated in {time.perf_counter() - t0:.0f} s; writing {len(paths)} episodes to {out}", flush=True)
-    demo_writer.write_dataset(out, paths, tuple(cameras), repo_id, fps=FPS)
+    demo_writer.write_dataset(out, paths, tuple(cameras), repo_id, fps=env_lib.CONTROL_HZ)
     demo_writer.record_seconds(out, time.perf_counter() - t0)
     print(f"done: {out} ({time.perf_counter() - t0:.0f} s)")
     return out

@@ -23,6 +23,7 @@ import numpy as np
 from priorvla_jax.errors import SettingError
 from priorvla_jax.sim.episode import StepResult, check_seed
 from priorvla_jax.sim.metaworld import scenes, tasks
+from priorvla_jax.sim.renderers import Renderers
 
 # Request camera names -> Meta-World's MJCF cameras.
 CAMERAS = {"corner": "corner", "corner2": "corner2", "corner3": "corner3", "topview": "topview",
@@ -105,8 +106,7 @@ class MetaWorldEnv:
         self.max_reward = 0  # the ALOHA protocol's field: 1 once the task has succeeded, else 0
         self.full_obs: np.ndarray | None = None  # Meta-World's [39] observation (goal visible): experts only
         self._env = None
-        self._renderer: mujoco.Renderer | None = None
-        self._view_renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+        self._renderers: Renderers | None = None
 
     @property
     def model(self) -> mujoco.MjModel:
@@ -147,8 +147,9 @@ class MetaWorldEnv:
         self.t, self.max_reward = 0, 0
         return self.observation()
 
-    def step(self, action) -> StepResult:
-        """action: [4] in [-1, 1] (see module docstring). Returns the next request, reward and flags."""
+    def step(self, action, observe: bool = True) -> StepResult:
+        """action: [4] in [-1, 1] (see module docstring). Returns the next request (None unless observe: nothing is
+        rendered), reward and flags."""
         if self._env is None or self.full_obs is None:
             raise RuntimeError("MetaWorldEnv.step called before reset(seed)")
         if self.t >= self.config.max_steps:
@@ -161,21 +162,21 @@ class MetaWorldEnv:
         self.t += 1
         success = bool(info["success"])
         self.max_reward = max(self.max_reward, int(success))
-        return StepResult(self.observation(), int(success), success, success or self.t >= self.config.max_steps)
+        return StepResult(self.observation() if observe else None, int(success), success, success or self.t >= self.config.max_steps)
 
     # --- observations ---
     def state(self) -> np.ndarray:
         """[4] hand xyz (m) and gripper opening ([0, 1]): Meta-World's proprioception."""
         return self.full_obs[:STATE_DIM].astype(np.float32)
 
-    def _render(self, renderer: mujoco.Renderer, camera: str) -> np.ndarray:
-        renderer.update_scene(self.data, camera=CAMERAS[camera])
-        image = renderer.render()
+    @staticmethod
+    def _upright(camera: str, image: np.ndarray) -> np.ndarray:
         return image[::-1, ::-1] if camera in _UPSIDE_DOWN else image
 
     def render(self) -> dict[str, np.ndarray]:
         """{camera: uint8 [3, H, W]} for the configured cameras, upright."""
-        return {c: np.ascontiguousarray(self._render(self._renderer, c).transpose(2, 0, 1)) for c in self.config.cameras}
+        return {c: np.ascontiguousarray(self._upright(c, self._renderers.render(self.data, CAMERAS[c])).transpose(2, 0, 1))
+                for c in self.config.cameras}
 
     def render_view(self, camera: str, height: int, width: int) -> np.ndarray:
         """One camera at another size than the policy's, uint8 [H, W, 3] (e.g. rollout videos to watch)."""
@@ -183,12 +184,8 @@ class MetaWorldEnv:
             raise ValueError(f"unknown camera {camera!r}; cameras: {list(CAMERAS)}")
         if self._env is None:
             raise RuntimeError("MetaWorldEnv.render_view called before reset(seed)")
-        renderer = self._view_renderers.get((height, width))
-        if renderer is None:
-            self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, width)
-            self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, height)
-            renderer = self._view_renderers[(height, width)] = mujoco.Renderer(self.model, height, width)
-        return np.ascontiguousarray(self._render(renderer, camera))
+        return np.ascontiguousarray(self._upright(camera, self._renderers.render_view(self.data, CAMERAS[camera], height,
+                                                                                     width)))
 
     def observation(self) -> dict:
         return {"state": self.state(), "images": self.render(), "prompt": self.config.task_prompt}
@@ -200,15 +197,11 @@ class MetaWorldEnv:
             self._env = None
 
     def _close_renderers(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-        for renderer in self._view_renderers.values():
-            renderer.close()
-        self._view_renderers = {}
+        if self._renderers is not None:
+            self._renderers.close()
+            self._renderers = None
 
     def _new_renderers(self) -> None:
         self._close_renderers()
         make_fast(self.model)
-        if self.config.cameras:
-            self._renderer = mujoco.Renderer(self.model, self.config.height, self.config.width)
+        self._renderers = Renderers(self.model, self.config.height, self.config.width, enabled=bool(self.config.cameras))
