@@ -2,10 +2,10 @@
 
     python scripts/grid.py                                  # the Meta-World grid (resumable)
     python scripts/grid.py --only priorvla/fewshot5         # one cell
-    python scripts/grid.py --report-only --docs docs/benchmark.md   # re-render the table
+    python scripts/grid.py --report-only --docs docs/grid.md # re-render the table
     python scripts/grid.py --benchmark aloha                # the ALOHA grid (TransferCube mirrored)
 
-See src/priorvla_jax/grid.py for the grid and the output layout, docs/benchmark.md for results.
+See src/priorvla_jax/grid.py for the grid and the output layout, docs/grid.md for results.
 """
 
 from __future__ import annotations

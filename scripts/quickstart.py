@@ -23,7 +23,7 @@ import time
 
 CONFIG = "priorvla_mw"
 OUT_DIR = "runs/quickstart"
-# Training steps of the main job: what fits its ~10 minutes on 2 cores (docs/benchmark.md has the grid's).
+# Training steps of the main job: what fits its ~10 minutes on 2 cores (docs/grid.md has the grid's).
 STEPS = 600
 
 

@@ -1,6 +1,7 @@
-"""The benchmark runner end to end on a 1-demo, 2-step, 1-episode Meta-World grid: cells written, a rerun does
+"""The grid's runner end to end on a 1-demo, 2-step, 1-episode Meta-World grid: cells written, a rerun does
 nothing, the tables rendered from the evaluation logs, the filmstrip; its guards (seed overlap, changed
-settings, unknown cells, a base task as a held-out one); the regimes' demo subsets; the ALOHA grid's configs."""
+settings, unknown cells, a base task as a held-out one; a folder made before the settings file's rename); the
+regimes' demo subsets; the ALOHA grid's configs; the committed grid."""
 
 from __future__ import annotations
 
@@ -99,7 +100,7 @@ def test_grid_end_to_end_and_resume(tmp_path):
     assert not [m for m in messages if m.startswith(("training", "evaluating", "Easy demo pool"))], messages
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
 
-    docs = tmp_path / "benchmark.md"
+    docs = tmp_path / "grid.md"
     docs.write_text(f"intro\n{bm.TABLE_BEGIN}\nold table\n{bm.TABLE_END}\nafter\n")
     bm.write_report(bench, docs=docs)
     text = docs.read_text()
@@ -110,6 +111,17 @@ def test_grid_end_to_end_and_resume(tmp_path):
         bm.run(dataclasses.replace(bench, steps=(3,)))
     # Videos do not change a cell's numbers: turning them on for the cells still to run is not refused.
     bm.check_settings(dataclasses.replace(bench, save_videos=not bench.save_videos))
+
+
+def test_a_grid_folder_made_before_the_rename_resumes_on_its_benchmark_json(tmp_path):
+    """Its settings file is the old benchmark.json: read (and kept) when grid.json is absent."""
+    bench = _tiny_grid(tmp_path)
+    bm.check_settings(bench)
+    (tmp_path / bm.SETTINGS_FILE).rename(tmp_path / bm.OLD_SETTINGS_FILE)
+    bm.check_settings(bench)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [bm.OLD_SETTINGS_FILE]
+    with pytest.raises(ValueError, match=r"benchmark\.json: \['steps'\] differ"):
+        bm.check_settings(dataclasses.replace(bench, steps=(3,)))
 
 
 def test_grid_guards():
@@ -164,7 +176,7 @@ def test_aloha_grid_configs():
     config = bm.train_config(grid, "pi05_full", "fewshot10")
     assert config.name == "pi05_full_sim" and config.data.dataset.episodes_per_task == 10
     assert config.weights.path == str(paths.REPO_ROOT / "pretrained/pi05_sim_base/params")
-    assert grid.config_name("base") == "pi05_sim_base" and grid.out_dir == "benchmarks/aloha"
+    assert grid.config_name("base") == "pi05_sim_base" and grid.out_dir == "grid_results/aloha"
 
 
 def test_the_shipped_base_is_found_from_any_directory(tmp_path, monkeypatch):
@@ -193,10 +205,10 @@ def test_the_shipped_base_is_found_from_any_directory(tmp_path, monkeypatch):
 
 
 def test_committed_metaworld_cells_belong_to_this_grid():
-    """The committed grid (benchmarks/metaworld) was made with the code's settings (a changed default, e.g. the
+    """The committed grid (grid_results/metaworld) was made with the code's settings (a changed default, e.g. the
     regimes' steps, needs its cells rerun), each cell file is a cell of it with its episode counts, and the
-    table in docs/benchmark.md is the one those files render."""
-    out = paths.REPO_ROOT / "benchmarks" / "metaworld"
+    table in docs/grid.md is the one those files render."""
+    out = paths.REPO_ROOT / "grid_results" / "metaworld"
     bench = bm.GridConfig(out_dir=str(out))
     assert (out / bm.SETTINGS_FILE).is_file(), f"{out / bm.SETTINGS_FILE} is missing"
     bm.check_settings(bench)
@@ -213,6 +225,6 @@ def test_committed_metaworld_cells_belong_to_this_grid():
             assert sorted(r["task"] for r in rows) == sorted(bench.tasks)
             assert {r["n"] for r in rows} == {len(bench.eval_seeds(method))}, (method, regime, mode)
         assert sum(r["n"] for r in rec["base_tasks"]) == len(bench.base_task_seeds()) * len(bench.base_tasks)
-    docs = (paths.REPO_ROOT / "docs" / "benchmark.md").read_text()
+    docs = (paths.REPO_ROOT / "docs" / "grid.md").read_text()
     block = docs.split(bm.TABLE_BEGIN, 1)[1].split(bm.TABLE_END, 1)[0].strip()
-    assert block == bm.report_table(bench, cells), "docs/benchmark.md's table is stale: rerun --report-only --docs"
+    assert block == bm.report_table(bench, cells), "docs/grid.md's table is stale: rerun --report-only --docs"

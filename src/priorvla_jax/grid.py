@@ -14,11 +14,11 @@ itself, not adapted. Everything runs in this process: training with the trainer,
 `Policy.infer` (the requests and replies the websocket would carry).
 
 Layout of `out_dir` (every step resumes: a finished cell is skipped, a half-trained run continues, an
-evaluation reruns only the episodes it has not logged). The small files (benchmark.json, the cell.json and
+evaluation reruns only the episodes it has not logged). The small files (grid.json, the cell.json and
 filmstrip.png of every cell, report.md/png) are what a commit keeps, so that a grid fills up over several
 runs on any machine; the rest is remade when missing:
 
-    benchmark.json                         the grid's settings (a changed setting is refused)
+    grid.json                              the grid's settings (a changed setting is refused)
     data/easy/                             the Easy demo pool (LeRobot v3.0), seeds pool_seed, pool_seed + 1, ...
     checkpoints/<config>/<regime>/         the training runs
     cells/<method>/<regime>/heldout/       sim/evaluate.py's folder: the held-out tasks, Easy and Hard
@@ -49,7 +49,9 @@ BASE_METHOD = "base"  # the row of the shipped base, not adapted
 STANDARD = "standard"  # the regime of STANDARD_DEMOS demos per task
 CELL_FILE = "cell.json"
 FILMSTRIP_FILE = "filmstrip.png"
-SETTINGS_FILE = "benchmark.json"
+SETTINGS_FILE = "grid.json"
+# The settings file's name in a grid folder made before it was renamed; read when SETTINGS_FILE is absent.
+OLD_SETTINGS_FILE = "benchmark.json"
 REPORT_FILE = "report.md"
 REPORT_PLOT = "report.png"
 TABLE_BEGIN, TABLE_END = "<!-- benchmark table: begin -->", "<!-- benchmark table: end -->"
@@ -151,7 +153,7 @@ class GridConfig:
 
     Attributes:
         benchmark: "metaworld" or "aloha".
-        out_dir: where the demos, runs, evaluations and the report go (default benchmarks/<benchmark>).
+        out_dir: where the demos, runs, evaluations and the report go (default grid_results/<benchmark>).
         tasks: the held-out tasks to adapt to, all in one run (default: the benchmark's).
         demos: demos per task of each regime, ascending (default: the benchmark's); the largest is the whole
             pool, the others seeded subsets of n demos of every task; regimes are named "fewshot<n>" (n < 50),
@@ -211,7 +213,7 @@ class GridConfig:
 
     def __post_init__(self):
         s = suite(self.benchmark)
-        out_dir = self.out_dir or f"benchmarks/{self.benchmark}"
+        out_dir = self.out_dir or f"grid_results/{self.benchmark}"
         defaults = {"out_dir": out_dir, "pool_dir": str(pathlib.Path(out_dir) / "data" / "easy"),
                     "tasks": s.heldout_tasks, "demos": s.demos, "steps": s.steps if self.demos is None else None,
                     "other_demos": s.other_demos, "base_tasks": s.base_tasks,
@@ -609,13 +611,15 @@ def check_settings(bench: GridConfig) -> None:
     """Records the grid's settings in out_dir; refuses an out_dir whose cells were made with other ones
     (UNRECORDED aside)."""
     path = pathlib.Path(bench.out_dir) / SETTINGS_FILE
+    if not path.is_file() and (old := path.with_name(OLD_SETTINGS_FILE)).is_file():
+        path = old  # a folder made before the rename resumes on its own settings file (kept, not rewritten)
     settings = {k: v for k, v in dataclasses.asdict(bench).items() if k not in UNRECORDED}
     settings = json.loads(json.dumps(settings))  # tuples -> lists, as they are read back
     if path.is_file():
         recorded = {k: v for k, v in json.loads(path.read_text()).items() if k not in UNRECORDED}
         if recorded != settings:
             changed = sorted(k for k in settings.keys() | recorded.keys() if settings.get(k) != recorded.get(k))
-            raise SettingError(f"{bench.out_dir} holds a benchmark run with other settings ({path}: {changed} "
+            raise SettingError(f"{bench.out_dir} holds a grid run with other settings ({path}: {changed} "
                              f"differ); use another out_dir or delete it")
         return
     path.parent.mkdir(parents=True, exist_ok=True)

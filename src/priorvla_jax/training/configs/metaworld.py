@@ -9,7 +9,7 @@ the base's norm stats are reused, as a frozen Prior Expert expects the normalisa
 
     python scripts/metaworld/pretrain_base.py          # demos, norm stats, pretraining, export (one run)
     python scripts/quickstart.py                # priorvla_mw on 5 demos per held-out task, evaluated
-    python scripts/grid.py             # the grid: every method x regime (docs/benchmark.md)
+    python scripts/grid.py             # the grid: every method x regime (docs/grid.md)
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ MW_CONFIGS = (
 check_one_per_variant(MW_CONFIGS, "_mw")
 # Adaptation steps of every `<variant>_mw` config (the cosine decays over them) and of every regime of the
 # benchmark (grid.py), the same for every method. Chosen on validation seeds by a rule fixed before
-# the runs (docs/benchmark.md): 3000 steps beat 1500 for the headline pair on the 10-demo regime.
+# the runs (docs/grid.md): 3000 steps beat 1500 for the headline pair on the 10-demo regime.
 MW_ADAPT_STEPS = 3000
 
 
