@@ -74,7 +74,7 @@ def test_base_solves_a_task_closed_loop_on_train_pool_seeds(tmp_path):
                            seeds=(VALIDATION_SEEDS_FROM, VALIDATION_SEEDS_FROM + 1))
     results = ev.evaluate(config, log=lambda _: None)
     assert [e["success"] for e in results["episodes"]] == [True, True], results["episodes"]
-    # Both at once (one batched model call per round) is the same two episodes, step for step.
+    # Both at once (one batched model call per round, the same noise seeds) solves them too; their records
+    # may differ from one at a time by a step (batched float32 sums round differently, docs/metaworld.md).
     both = ev.evaluate(dataclasses.replace(config, out_dir=str(tmp_path / "both"), num_envs=2), log=lambda _: None)
-    assert [{k: v for k, v in e.items() if k != "wall_s"} for e in both["episodes"]] == [
-        {k: v for k, v in e.items() if k != "wall_s"} for e in results["episodes"]]
+    assert [(e["seed"], e["success"]) for e in both["episodes"]] == [(e["seed"], True) for e in results["episodes"]]
