@@ -17,7 +17,7 @@ or evaluate a checkpoint in this process, no server (e.g. the base on train-pool
         --out-dir eval/val_base --tasks transfer_cube --modes hard --hard-pool train --seeds 5000 5001 5002 \
         --execute-steps 10 --temporal-ensemble 0.01 --height 112 --width 112
 
-Resumable: rerun the same command and finished episodes are skipped. See docs/sim.md.
+Resumable: rerun the same command and finished episodes are skipped. See docs/aloha.md.
 """
 
 from __future__ import annotations

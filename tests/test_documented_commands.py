@@ -149,7 +149,7 @@ def user_env(tmp_path_factory) -> dict[str, str]:
     if env.pop("PYTHONDONTWRITEBYTECODE", None):
         env["PYTHONPYCACHEPREFIX"] = str(tmp_path_factory.mktemp("pycache"))
     env["XLA_FLAGS"] = " ".join(filter(None, (env.get("XLA_FLAGS"), FAST_COMPILE_FLAGS)))
-    env.setdefault("MUJOCO_GL", "egl")  # docs/sim.md: headless rendering
+    env.setdefault("MUJOCO_GL", "egl")  # docs/aloha.md: headless rendering
     return env
 
 

@@ -17,7 +17,7 @@
     python scripts/aloha/pretrain_base.py --init-from pretrained/pi05_sim_base --dataset-root data/aloha_sim_takeover \
         --exp-name takeover --steps 6000 --peak-lr 2e-4   # a new phase on an existing dataset (expert takeovers)
 
-Evaluate the export with serve_policy.py + scripts/evaluate.py (docs/sim.md gives the commands).
+Evaluate the export with serve_policy.py + scripts/evaluate.py (docs/aloha.md gives the commands).
 """
 
 from __future__ import annotations

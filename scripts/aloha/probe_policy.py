@@ -1,4 +1,4 @@
-"""Open-loop probes of a served sim policy on scripted-expert episodes: does it imitate, and does it look?
+"""Open-loop probes of a served ALOHA policy on scripted-expert episodes: does it imitate, and does it look?
 
     python serve_policy.py --config pi05_sim_base --checkpoint pretrained/pi05_sim_base --param-dtype float32 --port 8011
     python scripts/aloha/probe_policy.py --port 8011 --task transfer_cube --mode hard
@@ -37,7 +37,7 @@ from priorvla_jax.sim.aloha import experts, scenes
 
 @dataclasses.dataclass(frozen=True)
 class ProbeConfig:
-    """Open-loop probes of a served sim policy on the expert's own observations.
+    """Open-loop probes of a served ALOHA policy on the expert's own observations.
 
     Attributes:
         host: the policy server's host.

@@ -3,7 +3,7 @@
     python scripts/perf/training.py                            # CPU: tiny configs, step-time ratio
     python scripts/perf/training.py --memory-only --base-config robotwin_standard --batch 32
                                                                # full size: compiled memory, no allocation
-    python scripts/perf/training.py --loop                     # the whole training loop on the sim demos:
+    python scripts/perf/training.py --loop                     # the whole training loop on the ALOHA demos:
                                                                # synchronous vs pipelined steps/s
     python scripts/perf/training.py --base-config mw --batch 32 --paths
                                                                # the CPU step: reference vs current code path,
@@ -267,7 +267,7 @@ def _loop_config(name: str, batch: int, steps: int, warmup: int, mode: str, root
                                ema_decay=cfg.ema_decay)
 
 
-# Batch per config; the sim pair reads the sim pretraining demos (the --loop-root default), the Meta-World
+# Batch per config; the ALOHA pair reads the ALOHA pretraining demos (the --loop-root default), the Meta-World
 # pair their own configs' datasets (the base's demos, the held-out tasks' Easy demos) unless --loop-root.
 LOOP_CONFIGS = {"pi05_sim_base": 32, "priorvla_sim": 16, "pi05_mw_base": 32, "priorvla_mw": 32}
 LOOP_MODES = ("sync", "pipelined", "reference")
@@ -283,7 +283,7 @@ def _missing_data_message(cfg: config_lib.TrainConfig) -> str | None:
         "data/metaworld_base": "python scripts/metaworld/demos.py --root data/metaworld_base --modes easy hard "
                                "--num-episodes 15 (the base's demos; scripts/metaworld/pretrain_base.py makes them too)",
         "data/metaworld_heldout_easy": "python scripts/quickstart.py (its first stage writes the held-out tasks' Easy demos)",
-    }.get(str(root), "see docs/sim.md and docs/metaworld.md for the script that writes it")
+    }.get(str(root), "see docs/aloha.md and docs/metaworld.md for the script that writes it")
     return f"{cfg.name}: its dataset {root} is missing; make it with: {how}; or pass --loop-root"
 
 
@@ -348,10 +348,10 @@ def main(
         repeats: timed steps per model after warm-up.
         memory_only: skip timing; report compiled memory (use at full size).
         json_out: also write the figures as JSON here.
-        loop: time the whole training loop on the sim demos instead (synchronous vs pipelined).
+        loop: time the whole training loop on the ALOHA demos instead (synchronous vs pipelined).
         loop_steps: timed steps per loop run (after the warm-up window).
         loop_warmup: steps of the first log window (compilation), not timed.
-        loop_root: the LeRobot dataset the loops read (default: the sim pretraining demos for the sim configs,
+        loop_root: the LeRobot dataset the loops read (default: the ALOHA pretraining demos for the ALOHA configs,
           each Meta-World config's own dataset).
         loop_assets: the folder with that dataset's norm stats (default: as loop_root's).
         loop_workers: loader workers (default: the configs').

@@ -113,17 +113,17 @@ def _metaworld() -> Suite:
 
 def _aloha() -> Suite:
     from priorvla_jax.sim.aloha import scenes
-    from priorvla_jax.training.configs import sim
+    from priorvla_jax.training.configs import aloha as al
 
     def make_demos(root, task_names, num_episodes, start_seed):
         from priorvla_jax.sim.aloha import demos
 
-        h, w = sim.SIM_DEMO_SIZE
+        h, w = al.SIM_DEMO_SIZE
         return demos.generate(root, tasks=task_names, mode="easy", num_episodes=num_episodes,
                               start_seed=start_seed, height=h, width=w, workers=2, progress=False)
 
     return Suite(benchmark="aloha", heldout_tasks=scenes.DOWNSTREAM_TASKS, config_suffix="_sim",
-                 base_config="pi05_sim_base", base_dir=sim.SIM_BASE_DIR, demos=(10, 50), steps=(600, 600),
+                 base_config="pi05_sim_base", base_dir=al.SIM_BASE_DIR, demos=(10, 50), steps=(600, 600),
                  other_demos=(10,), base_task_episodes=100, make_demos=make_demos)
 
 

@@ -91,7 +91,7 @@ def test_a_partial_lora_checkpoint_is_a_mismatch(tmp_path):
 
 
 def test_shipped_paths_do_not_depend_on_the_working_directory(tmp_path, monkeypatch):
-    """The project's own files (the shipped sim base, its norm stats, the tiny tokenizer) are found from
+    """The project's own files (the shipped ALOHA base, its norm stats, the tiny tokenizer) are found from
     any directory; user paths (datasets, checkpoints, assets output) stay relative to the current one."""
     import pathlib
 

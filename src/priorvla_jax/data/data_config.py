@@ -183,7 +183,7 @@ class LoaderConfig:
       early_frames / early_frame_repeat: the first `early_frames` frames of every episode appear
         `early_frame_repeat` times in each epoch (1 = uniform). Where every episode starts from the same joint
         state, only the images tell the early frames apart; later the state shows where the arm is heading,
-        and uniform sampling lets a policy learn to follow the state instead of looking (docs/sim.md).
+        and uniform sampling lets a policy learn to follow the state instead of looking (docs/aloha.md).
     """
 
     global_batch_size: int = 32

@@ -18,7 +18,7 @@ class Pi05FinetuneSpec:
 
     base: pi05.Pi05Config = pi05.Pi05Config()  # the pi0.5 model
     mode: Literal["full", "lora"] = "full"  # full fine-tune, or LoRA (needs the "_lora" gemma variants)
-    # Train SigLIP (False: frozen, e.g. the sim base, whose encoder comes from the vision stage).
+    # Train SigLIP (False: frozen, e.g. the ALOHA base, whose encoder comes from the vision stage).
     trainable_vision: bool = True
 
     def __post_init__(self):

@@ -1,11 +1,11 @@
-"""The sim base's vision stage: SigLIP learns to read the task objects' positions off the policy's cameras
+"""The ALOHA base's vision stage: SigLIP learns to read the task objects' positions off the policy's cameras
 before pi0.5's training starts from it.
 
-Why: pi0.5's SigLIP comes pretrained on web-scale data; the sim base trains from random init on 200 demos,
+Why: pi0.5's SigLIP comes pretrained on web-scale data; the ALOHA base trains from random init on 200 demos,
 so the action loss is its only teacher of where the cube is. That signal is weak (the first chunks of
 different episodes differ by a few hundredths of a radian, and after a few steps the joint state already
 tells where the arm is heading), and a base trained that way steers by the state and never localises the
-cube (docs/sim.md: a linear probe of its image tokens predicts the cube worse than the mean). Regressing
+cube (docs/aloha.md: a linear probe of its image tokens predicts the cube worse than the mean). Regressing
 the objects' xyz from labelled renders (`sim/aloha/object_views.py`) teaches the encoder that in minutes; pi0.5's
 training then starts with image tokens that carry the layout.
 

@@ -80,7 +80,7 @@ class TrainConfig:
     # loop (batch_at between steps, metrics read every step), kept for scripts/perf/training.py.
     pipelined_loop: bool = True
     # The train step with unrolled layer loops and the CPU ops (`Pi05Config.unroll_layers`, `.cpu_ops`;
-    # parameters and math unchanged): on the CPU at the sim / Meta-World widths 1.3-1.6x faster
+    # parameters and math unchanged): on the CPU at the ALOHA / Meta-World widths 1.3-1.6x faster
     # (docs/training.md). Sampling keeps the scanned loops and plain ops (at batch 1 the scan was as fast
     # or faster), and so do the full-size configs (compile time; the ops were measured on the CPU only).
     cpu_fast_step: bool = False
@@ -118,9 +118,9 @@ def register(config: TrainConfig) -> TrainConfig:
 
 
 def _with_shipped_paths(config: TrainConfig) -> TrainConfig:
-    """Defaults inside the project's shipped folders (the sim base, its stats) -> absolute paths in the
-    repository, so a run finds them from any directory; user paths (datasets, outputs, command-line
-    overrides, which tyro applies after this) stay relative to the current directory."""
+    """Defaults inside the project's shipped folders (the ALOHA and Meta-World bases, their stats) -> absolute
+    paths in the repository, so a run finds them from any directory; user paths (datasets, outputs,
+    command-line overrides, which tyro applies after this) stay relative to the current directory."""
     data = config.data
     data = dataclasses.replace(
         data,

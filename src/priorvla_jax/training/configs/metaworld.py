@@ -46,7 +46,7 @@ MW_DEMOS_PER_MODE = 15
 MW_EXECUTE_STEPS = 4
 
 # One loader thread; colour jitter for the Hard appearances; no random crop (the fixed camera's geometry is
-# what places the goals: the ALOHA base learnt to ignore the image under crops, docs/sim.md).
+# what places the goals: the ALOHA base learnt to ignore the image under crops, docs/aloha.md).
 _MW_LOADER = dict(augment=True, augment_geometric=False, num_workers=1)
 _MW_DATA = DataConfig(
     dataset=DatasetSpec(root=MW_PRETRAIN_DATA),

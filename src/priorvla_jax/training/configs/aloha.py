@@ -1,17 +1,19 @@
-"""Simulated ALOHA (sim/): the project's own pretrain-then-adapt benchmark, small enough for the CPU.
+"""Simulated ALOHA (sim/aloha/): the project's own pretrain-then-adapt benchmark, small enough for the CPU.
 
 1. `pi05_sim_base`: pi0.5 ("pi05_sim", 1.55M parameters) trained from scratch on Hard train-pool demos of
    both tasks (scripts/aloha/pretrain_base.py); the result ships in pretrained/pi05_sim_base/ (params/ and
    assets/trossen/norm_stats.json).
-2. `<variant>_sim`: adapts that base on a few Easy demos (the README main job runs `priorvla_sim`); the
-   base's norm stats are reused, as a frozen Prior Expert expects the normalisation it was trained with.
+2. `<variant>_sim`: adapts that base on a few Easy demos (the ALOHA grid, `scripts/grid.py --benchmark aloha`,
+   adapts it with `priorvla_sim` and the others); the base's norm stats are reused, as a frozen Prior Expert
+   expects the normalisation it was trained with.
 
     python scripts/aloha/pretrain_base.py                   # pi05_sim_base
-    python scripts/quickstart.py                          # priorvla_sim, the main job
+    python train.py priorvla_sim --exp-name run1          # PriorVLA on the Easy demos
     python train.py priorvla_no_sq_sim --exp-name run1    # an ablation on the same demos
 
 Configs: pi05_sim_base, and one per model variant (`<variant>_sim`, listed in `SIM_CONFIGS`), at most 8
-queries per group.
+queries per group. The config names (and this module's SIM_* constants) keep "sim": the shipped base's
+made.json and the committed grid cells record the names.
 """
 
 from __future__ import annotations
@@ -43,19 +45,19 @@ SIM_DEMO_SIZE = (112, 112)
 SIM_DEMO_NOISE = 0.01  # rad, arm-joint noise on the executed commands of the pretraining demos
 # rad, the arm-joint noise in the demos' free-motion windows (sim/aloha/experts.py NOISE_WINDOWS); 0 = none.
 SIM_DEMO_WINDOW_NOISE = 0.03
-# Actions executed per query (of H = 50) in the sim evaluation, chosen on train-pool validation seeds
-# (docs/sim.md), never on the evaluation seeds.
+# Actions executed per query (of H = 50) in the ALOHA evaluation, chosen on train-pool validation seeds
+# (docs/aloha.md), never on the evaluation seeds.
 SIM_EXECUTE_STEPS = 25
-# The sim cameras are fixed and the cube spans a few pixels of the top view: pi0.5's random crop shifts it by
+# The ALOHA cameras are fixed and the cube spans a few pixels of the top view: pi0.5's random crop shifts it by
 # up to 5% of the image (a third of its placement range), which helped teach the base to steer by the joint
-# state instead of the image (docs/sim.md, t=0 test). Colour jitter stays on for the Hard appearances.
+# state instead of the image (docs/aloha.md, t=0 test). Colour jitter stays on for the Hard appearances.
 # One loader thread: two threads or processes were within the noise of it on 2 cores (docs/training.md).
 _SIM_LOADER = dict(augment=True, augment_geometric=False, num_workers=1)
 _SIM_DATA = DataConfig(
     dataset=DatasetSpec(root=SIM_PRETRAIN_DATA),
     assets_dir="assets/pi05_sim_base",  # the pretraining set's own stats; they ship with the base
     policy="aloha",
-    policy_options=(("adapt_to_pi", False),),  # the sim's joints are already in pi0's convention
+    policy_options=(("adapt_to_pi", False),),  # the simulated ALOHA's joints are already in pi0's convention
     action_horizon=SIM_BASE.action_horizon,
     tokenizer_path=str(TINY_TOKENIZER_PATH),
     max_token_len=SIM_BASE.max_token_len,
@@ -85,17 +87,17 @@ def sim_base() -> TrainConfig:
         # SigLIP comes from the vision stage (it stands in for SigLIP's web-scale pretraining) and stays
         # frozen: trained on with the rest from random init, it lost what the stage taught it (a linear
         # probe of its cam_high tokens for the cube's xy: validation R^2 0.95 -> 0.3 after 3000 steps;
-        # docs/sim.md).
+        # docs/aloha.md).
         model=dataclasses.replace(spec("pi05_full", SIM_BASE), trainable_vision=False),
         data=_SIM_DATA,
         # Every episode starts from the same joints, so only the images tell where the cube is until the arm
         # has moved; sampled uniformly, those frames are a few % of the data and the base learnt to follow
-        # the state, blind (t = 0 vision correlation ~0; docs/sim.md). The first 60 frames of each episode
+        # the state, blind (t = 0 vision correlation ~0; docs/aloha.md). The first 60 frames of each episode
         # appear 4x per epoch (41% of the samples).
         loader=LoaderConfig(global_batch_size=32, early_frames=60, early_frame_repeat=4, **_SIM_LOADER),
         optimizer=OptimizerConfig(peak_lr=5e-4, decay_lr=2e-5, warmup_steps=500, decay_steps=4500, weight_decay=1e-4),
         # One annealed cosine that fits a session of this 2-core CPU (~1 h); a 20k-step cosine at the same peak
-        # stayed at 0-2 of 10 validation episodes from step 5250 to 10,500 (docs/sim.md, recipe v9).
+        # stayed at 0-2 of 10 validation episodes from step 5250 to 10,500 (docs/aloha.md, recipe v9).
         num_train_steps=4500,
         ema_decay=0.999,
         log_interval=50,
@@ -106,7 +108,7 @@ def sim_base() -> TrainConfig:
 
 
 def sim_adapt(name: str) -> TrainConfig:
-    """The variant the name starts with, adapting the shipped sim base on the Easy demos."""
+    """The variant the name starts with, adapting the shipped ALOHA base on the Easy demos."""
     return TrainConfig(
         name=name,
         model=capped_queries(spec(variant_of(name, "_sim"), SIM_BASE), 8),
