@@ -15,7 +15,9 @@ inputs made here, one feeding the next:
     python examples/serving_client.py and python scripts/evaluate.py (one short episode) against it
 
 ENTRY_POINTS lists the entry points once: a command in README.md or docs/*.md whose script or module is
-not in it, or a script of the repository that is not, fails the test.
+not in it, or a script of the repository that is not, fails the test. Every path of the repository the docs
+name (`scripts/perf/gpu/model_full.sh`, `docs/perf_model_cpu.json`, an image link, ...) must exist: a moved
+or removed file fails the test until its mentions follow.
 """
 
 from __future__ import annotations
@@ -118,6 +120,8 @@ def test_every_documented_command_is_covered():
     assert {"train.py", "serve_policy.py", "priorvla_jax.data.compute_norm_stats"} <= set(documented), (
         f"the docs' command lines were not found (did the pattern break?): {sorted(documented)}"
     )
+    # The moved ones too (scripts/perf/, the tiny_checkpoint module): their commands are found, so checked below.
+    assert {"scripts/perf/training.py", "scripts/perf/serving.py", "priorvla_jax.tiny_checkpoint"} <= set(documented)
     missing = {entry: where for entry, where in documented.items() if entry not in ENTRY_POINTS}
     assert not missing, f"documented commands this test does not run; add them to ENTRY_POINTS: {missing}"
     scripts = {entry: where for entry, where in documented.items() if entry.endswith(".py")}
@@ -132,6 +136,56 @@ def test_every_entry_point_of_the_repository_is_covered():
     assert not gone, f"ENTRY_POINTS lists entry points the repository does not have: {gone}"
     fake = {entry: test for entry, test in ENTRY_POINTS.items() if test is not None and test not in globals()}
     assert not fake, f"ENTRY_POINTS names tests that do not exist: {fake}"
+
+
+# --- the repository's paths the docs name ---
+
+# Top-level folders whose files are committed (data/, checkpoints/, assets/ hold what commands write).
+COMMITTED_FOLDERS = ("docs", "examples", "grid_results", "policies", "pretrained", "scripts", "src", "tests")
+# A path into one of them (`../` from docs/ included), up to where it stops looking like a path; braces are
+# alternatives (`docs/aloha_eval_{base,full}.json`), `*` a glob, `<...>` a placeholder (not checked).
+REPO_PATH = re.compile(r"(?<![\w./-])(?:\.\./)?(?:" + "|".join(COMMITTED_FOLDERS) + r")/[\w./{},*<>-]*[\w}*>/]")
+MARKDOWN_LINK = re.compile(r"\]\(([^)\s]+)\)")  # [text](target) and ![image](target)
+# Paths the docs name in another project's checkout.
+OTHER_PROJECTS = {"scripts/serve_policy.py": "docs/libero.md: openpi's own server, run in an openpi checkout"}
+
+
+def alternatives(path: str) -> list[str]:
+    """`a/{b,c}/d` -> [a/b/d, a/c/d] (nested and repeated braces too)."""
+    match = re.search(r"\{([^{}]*)\}", path)
+    if match is None:
+        return [path]
+    return [p for alt in match.group(1).split(",")
+            for p in alternatives(path[: match.start()] + alt + path[match.end():])]
+
+
+def documented_paths() -> list[tuple[str, str, str]]:
+    """[("docs/grid.md:153", the text, the path it names, from the repository root)] of the repository paths
+    README.md and docs/*.md name: in the text (from the repository root, `../` from docs/ as the root) and as
+    link targets (from the doc's folder)."""
+    out = []
+    for doc in DOCS:
+        for n, line in enumerate(doc.read_text().splitlines(), 1):
+            named = [(m.group(0), REPO_ROOT / m.group(0).removeprefix("../")) for m in REPO_PATH.finditer(line)]
+            named += [(m.group(1), doc.parent / m.group(1)) for m in MARKDOWN_LINK.finditer(line)
+                      if "://" not in m.group(1) and not m.group(1).startswith("#")]
+            for text, path in named:
+                if "<" in text or text in OTHER_PROJECTS:
+                    continue
+                for alt in alternatives(str(path)):
+                    out.append((f"{doc.relative_to(REPO_ROOT)}:{n}", text, os.path.relpath(os.path.normpath(alt), REPO_ROOT)))
+    return out
+
+
+def test_every_path_the_docs_name_exists():
+    paths = documented_paths()
+    names = {path for _, _, path in paths}
+    # The reading above on known mentions: a script, a committed result, a brace, an image link from docs/.
+    assert {"scripts/perf/gpu/model_full.sh", "docs/perf_model_cpu.json", "docs/aloha_eval_full.json",
+            "grid_results/metaworld/report.png", "docs/images/aloha_scenes.png"} <= names, sorted(names)
+    gone = [f"{where}: {text}" for where, text, path in paths
+            if not (any(REPO_ROOT.glob(path)) if "*" in path else (REPO_ROOT / path).exists())]
+    assert not gone, "the docs name files the repository does not have:\n" + "\n".join(gone)
 
 
 # --- running commands as a user would ---
