@@ -52,6 +52,7 @@ ENTRY_POINTS: dict[str, str | None] = {
     "priorvla_jax.summary": None,
     "priorvla_jax.tiny_checkpoint": None,
     "scripts/perf/data.py": None,
+    "scripts/perf/evaluation.py": None,
     "scripts/perf/model.py": None,
     "scripts/perf/serving.py": None,
     "scripts/perf/training.py": None,
