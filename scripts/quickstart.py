@@ -28,7 +28,8 @@ STEPS = 600
 
 
 def bench_config(config_name: str, demos_per_task: int, steps: int, episodes: int, out_dir: str,
-                 save_videos: bool = True, dataset_root: str | None = None, max_steps: int | None = None):
+                 save_videos: bool = True, dataset_root: str | None = None, max_steps: int | None = None,
+                 num_envs: int = 2):
     from priorvla_jax.grid import GridConfig
     from priorvla_jax.training import config as config_lib
     from priorvla_jax.training.configs import metaworld as mw
@@ -45,13 +46,13 @@ def bench_config(config_name: str, demos_per_task: int, steps: int, episodes: in
         benchmark="metaworld", out_dir=f"{out_dir}/{config_name}", pool_dir=dataset_root or mw.MW_ADAPT_DATA,
         demos=(demos_per_task,), steps=(steps,), main_methods=(variant,), other_methods=(), other_demos=(),
         include_base=False, main_eval_episodes=episodes, other_eval_episodes=episodes, base_task_episodes=0,
-        save_videos=save_videos, max_steps=max_steps,
+        save_videos=save_videos, max_steps=max_steps, num_envs=num_envs,
     )
 
 
 def main(config_name: str = CONFIG, demos_per_task: int = 5, steps: int = STEPS, episodes: int = 10,
          out_dir: str = OUT_DIR, save_videos: bool = True, dataset_root: str | None = None,
-         max_steps: int | None = None) -> dict:
+         max_steps: int | None = None, num_envs: int = 2) -> dict:
     """The README's main job: PriorVLA adapts the shipped Meta-World base to 5 held-out tasks, then evaluated.
 
     Args:
@@ -64,10 +65,13 @@ def main(config_name: str = CONFIG, demos_per_task: int = 5, steps: int = STEPS,
         save_videos: write every evaluation episode's video.
         dataset_root: where the demos go (default data/metaworld_heldout_easy).
         max_steps: episode cap (default: the base's made.json, 200).
+        num_envs: evaluation episodes at once, each env in a worker process (the same records as one at a
+            time; 2 is the fastest on 2 cores).
     """
     from priorvla_jax import grid as bm
 
-    bench = bench_config(config_name, demos_per_task, steps, episodes, out_dir, save_videos, dataset_root, max_steps)
+    bench = bench_config(config_name, demos_per_task, steps, episodes, out_dir, save_videos, dataset_root, max_steps,
+                         num_envs)
     base = bench.base_path
     if not (base / "params").is_dir():
         raise FileNotFoundError(f"the pretrained Meta-World base was looked for at {base}/params; it ships with the "

@@ -181,6 +181,8 @@ class GridConfig:
         base_dir: the base (params/, assets/, made.json; default the benchmark's shipped one); a path into the
             shipped folders is found from any directory (`base_path`), another one is relative to the cwd.
         only: run just these cells, "<method>/<regime>" (the base: "base/none"); () runs the grid.
+        num_envs: evaluation episodes at once, each env in a worker process (EvalConfig.num_envs: the records
+            are the same as one at a time; 2 is the fastest on 2 cores, docs/metaworld.md).
     """
 
     benchmark: str = "metaworld"
@@ -210,6 +212,7 @@ class GridConfig:
     save_videos: bool = False
     base_dir: str | None = None
     only: tuple[str, ...] = ()
+    num_envs: int = 2
 
     def __post_init__(self):
         s = suite(self.benchmark)
@@ -391,7 +394,7 @@ def evaluations(bench: GridConfig, method: str, cell: pathlib.Path) -> dict:
     from priorvla_jax.sim.evaluate import EvalConfig
 
     common = dict(benchmark=bench.benchmark, execute_steps=bench.execute_steps, max_steps=bench.max_steps,
-                  hard_pool="eval", save_videos=bench.save_videos)
+                  hard_pool="eval", save_videos=bench.save_videos, num_envs=bench.num_envs)
     out = {"heldout": EvalConfig(out_dir=str(cell / "heldout"), tasks=bench.tasks, modes=("easy", "hard"),
                                  seeds=bench.eval_seeds(method), **common)}
     if bench.base_task_episodes:
@@ -604,7 +607,7 @@ def replace_marked_block(path: pathlib.Path, table: str) -> None:
 
 # Fields that do not change a cell's numbers: the selection, the folders (they may move) and whether videos are
 # written (they may be turned on for the cells still to run).
-UNRECORDED = ("only", "out_dir", "pool_dir", "save_videos")
+UNRECORDED = ("only", "out_dir", "pool_dir", "save_videos", "num_envs")
 
 
 def check_settings(bench: GridConfig) -> None:

@@ -314,45 +314,49 @@ class _AlwaysObserving:
 
 def test_episodes_at_once_are_the_episodes_one_at_a_time():
     """Five Meta-World episodes (two tasks, Easy and Hard) against a policy whose chunk depends on the request's
-    state, image pixels and noise_seed: three at once in lockstep (batched calls, slots handed on, an env per
-    slot remade when the task changes, nothing rendered between queries) give the records and every query's
-    request of one at a time with an env that renders every step."""
-    from priorvla_jax.sim.metaworld import benchmark
+    state, image pixels and noise_seed: three at once (each env in a worker process, slots handed on, an env
+    remade when the task changes, nothing rendered between queries) give the records and every query's
+    request of one at a time in this process with an env that renders every step."""
+    import functools
 
-    bench = benchmark.BENCHMARK
+    config = ev.EvalConfig(benchmark="metaworld", tasks=("reach", "drawer-open"), cameras=("corner",), height=48,
+                           width=48, max_steps=30, execute_steps=4).resolved()
 
-    def policy(seen, batches):
-        def infer_batch(requests):
-            batches.append(len(requests))
-            out = []
-            for r in requests:
-                digest = (r["state"].tobytes(), r["images"]["corner"].tobytes(), r["prompt"])
-                assert r["noise_seed"] not in seen, "a noise seed was drawn twice"
-                seen[r["noise_seed"]] = digest
-                rng = np.random.default_rng(r["noise_seed"])
-                pixels = r["images"]["corner"].mean() / 255.0
-                chunk = np.tanh(rng.normal(size=(6, 4)) + pixels - r["state"][None, :])
-                out.append({"actions": chunk.astype(np.float32)})
-            return out
-        return infer_batch
-
-    def make(key, eager):
-        task, mode = key
-        env = bench.make_env(task, mode, "eval", ("corner",), 48, 48, 30, None)
-        return _AlwaysObserving(env) if eager else env
+    def policy(seen):
+        def infer(r):
+            assert r["noise_seed"] not in seen, "a noise seed was drawn twice"
+            seen[r["noise_seed"]] = (r["state"].tobytes(), r["images"]["corner"].tobytes(), r["prompt"])
+            rng = np.random.default_rng(r["noise_seed"])
+            pixels = r["images"]["corner"].mean() / 255.0
+            return {"actions": np.tanh(rng.normal(size=(6, 4)) + pixels - r["state"][None, :]).astype(np.float32)}
+        return infer
 
     specs = [rollout.EpisodeSpec(key=(t, m, s), env_key=(t, m), task=t, mode=m, seed=s)
              for t, m, s in [("reach", "easy", 3), ("reach", "easy", 4), ("reach", "hard", 3),
                              ("drawer-open", "easy", 3), ("drawer-open", "hard", 5)]]
+    makers = {1: lambda key: _AlwaysObserving(config.env(*key)), 3: functools.partial(ev.env_for, config)}
     runs = {}
-    for n, eager in ((1, True), (3, False)):
-        seen, batches, records = {}, [], {}
-        rollout.run_episodes(specs, lambda key, e=eager: make(key, e), policy(seen, batches), n,
+    for n, make in makers.items():
+        seen, records = {}, {}
+        rollout.run_episodes(specs, make, policy(seen), n,
                              lambda spec, record, frames, out=records: out.__setitem__(spec.key, record),
                              k=4, action_dim=4, noise_seeds=True)
-        runs[n] = (seen, batches, {key: {f: v for f, v in r.items() if f != "wall_s"} for key, r in records.items()})
-    (seen1, batches1, records1), (seen3, batches3, records3) = runs[1], runs[3]
-    assert set(batches1) == {1} and max(batches3) == 3 and sum(batches3) == sum(batches1)
+        runs[n] = (seen, {key: {f: v for f, v in r.items() if f != "wall_s"} for key, r in records.items()})
+    (seen1, records1), (seen3, records3) = runs[1], runs[3]
     assert records3 == records1 and len(records1) == len(specs)
     assert seen3 == seen1 and len(seen1) == sum(r["queries"] for r in records1.values())
     assert all(r["steps"] == 30 or r["success"] for r in records1.values())
+
+
+def test_an_env_worker_that_fails_is_one_clear_error():
+    """A reply the episode cannot use, in a worker process: the run stops with the episode's own message."""
+    import functools
+
+    config = ev.EvalConfig(benchmark="metaworld", tasks=("reach",), cameras=("corner",), height=48, width=48,
+                           max_steps=30, execute_steps=4).resolved()
+    specs = [rollout.EpisodeSpec(key=("reach", "easy", s), env_key=("reach", "easy"), task="reach", mode="easy",
+                                 seed=s) for s in (1, 2)]
+    with pytest.raises(rollout.EvaluationError, match=r"episode reach/easy/seed [12]: expected actions \[H, 4\]"):
+        rollout.run_episodes(specs, functools.partial(ev.env_for, config),
+                             lambda r: {"actions": np.zeros((6, 14), np.float32)}, 2, lambda *a: None, k=4,
+                             action_dim=4)

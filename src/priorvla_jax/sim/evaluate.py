@@ -13,9 +13,9 @@ first; the unset ones are the policy's own (the "evaluation" of its made.json, w
 metadata), then the benchmark's defaults. A folder being resumed keeps its recorded settings.
 
 Episodes are (task, mode, seed): every seed of `seeds` runs in every scene mode (easy; hard with the `eval`
-appearance pool) for every task. `num_envs` of them run at once (rollout.run_episodes: lockstep, one batched
-policy call per round); every query carries a noise_seed derived from its episode, so an episode's record
-is the same one at a time or N at once, resumed or not. The output folder holds
+appearance pool) for every task. `num_envs` of them run at once (rollout.run_episodes: each env in a worker
+process, the policy asked one request at a time); every query carries a noise_seed derived from its
+episode, so an episode's record is the same one at a time or N at once, resumed or not. The output folder holds
   episodes.jsonl      one line per finished episode, appended as it finishes (the run is resumable: finished
                       (task, mode, seed) episodes are not rerun)
   settings.json       the settings that define the episodes; a rerun with other settings is refused
@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 import dataclasses
+import functools
 import json
 import pathlib
 from typing import Any, Literal
@@ -99,9 +100,9 @@ class EvalConfig:
         policy_config: the config the checkpoint was trained with (with `checkpoint`); None: the
             benchmark's base config.
         num_denoise_steps: Euler steps of the flow-matching sampler (with `checkpoint`; the server's default).
-        num_envs: episodes run at once, in lockstep: one batched policy call per round (in process; over the
-            server, one connection per env, which a server started with --max-batch batches). The records do
-            not depend on it (with noise "episode").
+        num_envs: episodes run at once, each env in a worker process of its own (1: one at a time in this
+            process): the envs step and render while the policy answers the others' queries, one at a time,
+            so the records do not depend on it (with noise "episode"). On 2 cores: 3 (docs/metaworld.md).
         noise: "episode": every request carries a noise_seed derived from its episode and query index, so an
             episode's outcome is a function of the policy, the settings and (task, mode, seed) alone;
             "server": the policy draws the noise (openpi's servers ignore noise_seed; folders evaluated before
@@ -294,61 +295,19 @@ def checkpoint_settings(config: EvalConfig) -> dict:
     return {"policy_config": name, **evaluation_settings(name, config.checkpoint)}
 
 
-def batch_sizes(num_envs: int) -> tuple[int, ...]:
-    """The batch sizes an in-process policy compiles for num_envs episodes at once (fewer running pad up)."""
-    return tuple(sorted({1, num_envs}))
-
-
-def batched(policy) -> Callable[[list[dict]], list[dict | BaseException]]:
-    """An infer_batch (rollout.run_episodes) of an in-process Policy: one model call per round; a request the
-    policy refuses fails its own episode."""
-
-    def infer_batch(requests: list[dict]) -> list[dict | BaseException]:
-        prepared: list = []
-        for r in requests:
-            try:
-                prepared.append(policy.prepare(r))
-            except Exception as err:  # noqa: BLE001  (the episode names it)
-                prepared.append(err)
-        ok = [p for p in prepared if not isinstance(p, BaseException)]
-        replies = iter(policy.run_batch(ok) if ok else [])
-        return [p if isinstance(p, BaseException) else next(replies) for p in prepared]
-
-    return infer_batch
-
-
-def over_connections(clients: list) -> Callable[[list[dict]], list[dict | BaseException]]:
-    """An infer_batch over server connections: the i-th request of a round on the i-th connection, all at once
-    (a server started with --max-batch runs them as one model call)."""
-    import concurrent.futures
-
-    pool = concurrent.futures.ThreadPoolExecutor(len(clients), thread_name_prefix="evaluate-connection")
-
-    def ask(client, request):
-        try:
-            return client.infer(request)
-        except Exception as err:  # noqa: BLE001  (the episode names it)
-            return err
-
-    def infer_batch(requests: list[dict]) -> list[dict | BaseException]:
-        if len(requests) == 1:
-            return [ask(clients[0], requests[0])]
-        return list(pool.map(ask, clients[:len(requests)], requests))
-
-    infer_batch.close = lambda: pool.shutdown(wait=True)
-    return infer_batch
+def env_for(config: EvalConfig, key: tuple[str, str]):
+    """The env of one (task, mode) of an evaluation (module-level: env worker processes unpickle it)."""
+    return config.env(*key)
 
 
 def evaluate(
     config: EvalConfig, log: Callable[[str], None] = print, *, infer: Callable[[dict], dict] | None = None,
     metadata: Any = None, progress: bool = False,
-    infer_batch: Callable[[list[dict]], list[dict | BaseException]] | None = None,
 ) -> dict:
     """Runs every episode not yet in `out_dir`, then writes results.json and the plot. Returns the results.
 
     infer: query a policy in this process (e.g. `Policy.infer`, with its `metadata`) instead of the server
-    at `host`/`port`; the requests and replies are the same dicts the websocket carries. infer_batch: the
-    same for a round of requests at once (`batched(policy)`; with num_envs > 1). Without either,
+    at `host`/`port`; the requests and replies are the same dicts the websocket carries. Without it,
     `config.checkpoint` (if set) is loaded as such a policy.
 
     Unset settings are resolved (EvalConfig.resolved) from the folder's recorded settings when it is being
@@ -360,20 +319,18 @@ def evaluate(
     """
     out_dir = pathlib.Path(config.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    clients: list = []
-    if infer is not None and infer_batch is None:
-        infer_batch = rollout.sequential(infer)
+    client = None
     recorded = bound_settings(out_dir)
     if recorded is not None:  # a folder being resumed: its own settings, unless the user's differ (refused below)
         config = dataclasses.replace(config, noise=config.noise or recorded.get("noise", "server"))
         config = config.resolved({"benchmark": "aloha", **recorded})
-    elif metadata is not None or infer_batch is not None:
+    elif metadata is not None or infer is not None:
         config = config.resolved(policy_settings(metadata))
     elif config.checkpoint is not None:
         config = config.resolved(checkpoint_settings(config))
     else:
-        clients.append(_connect(config, log))
-        metadata = clients[0].get_server_metadata()
+        client = _connect(config, log)
+        metadata = client.get_server_metadata()
         config = config.resolved(policy_settings(metadata))
     try:
         config = dataclasses.replace(config)  # re-validate with every setting known
@@ -389,26 +346,21 @@ def evaluate(
             f"cameras {list(config.cameras)}, cap {config.max_steps}, {config.num_envs} at once)")
         if not pending and metadata is None:
             metadata = recorded_metadata(out_dir)
-        if pending and infer_batch is None and not clients and config.checkpoint is not None:
+        if pending and infer is None and client is None and config.checkpoint is not None:
             from priorvla_jax.serving.policy import Policy
 
             policy = Policy.from_checkpoint(config.policy_config, config.checkpoint, param_dtype="float32",
-                                            num_steps=config.num_denoise_steps,
-                                            batch_sizes=batch_sizes(min(config.num_envs, len(pending))))
-            metadata = {**policy.metadata, "checkpoint": config.settings()["checkpoint"]}
-            infer_batch = batched(policy)
-        if pending and infer_batch is None:
-            if not clients:
-                clients.append(_connect(config, log))
-                metadata = clients[0].get_server_metadata()
-            clients += [_connect(config, lambda _: None) for _ in range(min(config.num_envs, len(pending)) - 1)]
-            infer_batch = over_connections(clients)
+                                            num_steps=config.num_denoise_steps)
+            infer, metadata = policy.infer, {**policy.metadata, "checkpoint": config.settings()["checkpoint"]}
+        if pending and infer is None and client is None:
+            client = _connect(config, log)
+            metadata = client.get_server_metadata()
         if pending:
             identity = policy_identity(metadata)
             check_policy(out_dir, identity)
             specs = [EpisodeSpec(key=(t, m, s), env_key=(t, m), task=t, mode=m, seed=s) for t, m, s in pending]
             run_logged(
-                specs, lambda key: config.env(*key), infer_batch, out_dir, records, bench=config.bench,
+                specs, functools.partial(env_for, config), infer or client.infer, out_dir, records, bench=config.bench,
                 num_envs=config.num_envs, video_camera=video_camera, video_size=config.video_size,
                 video_name=lambda spec: f"{spec.task}_{spec.mode}_seed{spec.seed}.mp4",
                 on_first=lambda: record_settings(out_dir, config.settings(), tasks=config.tasks, identity=identity),
@@ -417,15 +369,13 @@ def evaluate(
                 log=log, progress=progress, k=config.execute_steps, temporal_ensemble=config.temporal_ensemble,
                 noise_seeds=config.noise == "episode")
     finally:
-        if infer_batch is not None and hasattr(infer_batch, "close"):
-            infer_batch.close()
-        for client in clients:
+        if client is not None:
             client.close()
     return write_results(config, records, out_dir, metadata)
 
 
-def run_logged(specs: list[EpisodeSpec], make_env: Callable[[Any], Any],
-               infer_batch: Callable[[list[dict]], list[dict | BaseException]], out_dir: pathlib.Path,
+def run_logged(specs: list[EpisodeSpec], make_env: Callable[[Any], Any], infer: Callable[[dict], dict],
+               out_dir: pathlib.Path,
                records: dict, *, bench: benchmarks.Benchmark, num_envs: int, video_camera: str | None,
                video_size: tuple[int, int] | None, video_name: Callable[[EpisodeSpec], str],
                on_first: Callable[[], None], describe: Callable[[EpisodeSpec, dict], str],
@@ -448,7 +398,7 @@ def run_logged(specs: list[EpisodeSpec], make_env: Callable[[Any], Any],
         log(describe(spec, record))
 
     try:
-        rollout.run_episodes(specs, make_env, infer_batch, num_envs, done, video_camera=video_camera,
+        rollout.run_episodes(specs, make_env, infer, num_envs, done, video_camera=video_camera,
                              video_size=video_size, action_dim=bench.action_dim, **episode_kwargs)
     finally:
         bar.close()

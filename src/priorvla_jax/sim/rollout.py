@@ -1,9 +1,9 @@
 """Closed-loop episodes of any benchmark's env against a policy (a function request -> reply, in process or over
 the websocket): query, check the reply, execute k actions of the chunk (or ACT's temporal ensemble of the
 chunks covering each step), repeat until success or the step cap. `run_episode` runs one; `run_episodes`
-runs many, N at once in lockstep with one batched policy call per round. Between queries nothing is
-rendered (the env's step(action, observe=False)): the policy sees only the request after a chunk's last
-action, and rendering is most of a step's cost."""
+runs many, N at once with each env in a worker process. Between queries nothing is rendered (the env's
+step(action, observe=False)): the policy sees only the request after a chunk's last action, and rendering
+is most of a step's cost."""
 
 from __future__ import annotations
 
@@ -121,16 +121,20 @@ def run_episode(env, infer: Callable[[dict], dict], task: str, mode: str, seed: 
     env: any benchmark's env (reset(seed) -> request, step(action, observe) -> StepResult, t, max_reward).
     noise_seeds: every request carries its noise_seed(episode, query)."""
     steps = episode(env, task, mode, seed, k, video_camera, video_size, temporal_ensemble, action_dim, noise_seeds)
-    reply = None
     try:
+        request = next(steps)
         while True:
-            request = steps.send(reply)
-            try:
-                reply = infer(request)
-            except Exception as err:  # noqa: BLE001  (the episode names it)
-                reply = err
+            request = steps.send(_ask(infer, request))
     except StopIteration as done:
         return done.value
+
+
+def _ask(infer: Callable[[dict], dict], request: dict) -> dict | BaseException:
+    """The policy's reply, or the exception its query raised (the episode names it)."""
+    try:
+        return infer(request)
+    except Exception as err:  # noqa: BLE001  (ServerError, a closed connection, a refused request, ...)
+        return err
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,72 +149,157 @@ class EpisodeSpec:
     extra: dict = dataclasses.field(default_factory=dict)  # added to the record (e.g. LIBERO's task_id)
 
 
-def run_episodes(specs: Sequence[EpisodeSpec], make_env: Callable[[Hashable], Any],
-                 infer_batch: Callable[[list[dict]], list[dict | BaseException]], num_envs: int,
-                 on_done: Callable[[EpisodeSpec, dict, list[np.ndarray]], None], **episode_kwargs) -> None:
-    """Runs the episodes, up to num_envs at once in lockstep: every round sends the current request of each
-    running episode in one infer_batch call (replies in order; an exception in place of a reply fails its
-    episode), then each steps its env through its chunk. An episode that ends hands its env slot to the next
-    one in `specs` order; on_done(spec, record, frames) is called as each ends (not in `specs` order when
-    num_envs > 1). A record's wall_s is the episode's share of the run's time (its own env work, an equal
-    share of each batched call it was in). With noise_seeds (episode_kwargs) an episode's record does not depend on num_envs.
-    Each slot keeps its env while the next episode has the same env_key; all are closed at the end."""
+class _Slot:
+    """Where one episode at a time runs, in this process: start(spec) and send(reply) work, then result() is
+    ("request", request) or ("done", record, frames)."""
+
+    def __init__(self, make_env: Callable[[Hashable], Any], episode_kwargs: dict):
+        self.make_env, self.episode_kwargs = make_env, episode_kwargs
+        self.env, self.env_key, self.steps, self.outcome = None, None, None, None
+
+    def start(self, spec: EpisodeSpec) -> None:
+        if self.env_key != spec.env_key:
+            if self.env is not None:
+                self.env.close()
+            self.env, self.env_key = self.make_env(spec.env_key), spec.env_key
+        self.steps = episode(self.env, spec.task, spec.mode, spec.seed, **self.episode_kwargs)
+        self.outcome = ("request", next(self.steps))
+
+    def send(self, reply: dict | BaseException) -> None:
+        try:
+            self.outcome = ("request", self.steps.send(reply))
+        except StopIteration as done:
+            self.outcome = ("done", *done.value)
+
+    def result(self) -> tuple:
+        return self.outcome
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+            self.env = None
+
+
+def _serve_slot(conn, make_env: Callable[[Hashable], Any], episode_kwargs: dict) -> None:
+    """A worker process's loop: one _Slot driven over the pipe (commands start / send / close)."""
+    slot = _Slot(make_env, episode_kwargs)
+    try:
+        while True:
+            command, arg = conn.recv()
+            if command == "close":
+                return
+            try:
+                getattr(slot, command)(arg)
+                conn.send(slot.result())
+            except Exception as err:  # noqa: BLE001  (raised again in the main process)
+                conn.send(("error", type(err).__name__, str(err), isinstance(err, EvaluationError)))
+    finally:
+        slot.close()
+
+
+class _WorkerSlot:
+    """A _Slot in a worker process of its own: start and send return at once, result() waits for it."""
+
+    def __init__(self, context, make_env: Callable[[Hashable], Any], episode_kwargs: dict):
+        self.conn, child = context.Pipe()
+        self.process = context.Process(target=_serve_slot, args=(child, make_env, episode_kwargs), daemon=True,
+                                       name="priorvla-env")
+        self.process.start()
+        child.close()
+
+    def start(self, spec: EpisodeSpec) -> None:
+        self.conn.send(("start", spec))
+
+    def send(self, reply: dict | BaseException) -> None:
+        if isinstance(reply, BaseException):  # its text is what the episode reports; the type may not pickle
+            reply = RuntimeError(str(reply))
+        self.conn.send(("send", reply))
+
+    def result(self) -> tuple:
+        try:
+            outcome = self.conn.recv()
+        except EOFError as err:
+            raise EvaluationError(f"an env worker process ended (exit code {self.process.exitcode})") from err
+        if outcome[0] == "error":
+            _, kind, message, evaluation = outcome
+            raise EvaluationError(message if evaluation else f"env worker: {kind}: {message}")
+        return outcome
+
+    def close(self) -> None:
+        if self.process.is_alive():
+            try:
+                self.conn.send(("close", None))
+            except OSError:
+                pass
+            self.process.join(timeout=30)
+        if self.process.is_alive():
+            self.process.terminate()
+        self.conn.close()
+
+
+def _ready(slots: list, running: dict[int, EpisodeSpec]) -> list[int]:
+    """The running slots whose result is in (waiting for at least one): an in-process slot always is."""
+    local = [i for i in running if isinstance(slots[i], _Slot)]
+    if local:
+        return local
+    from multiprocessing.connection import wait
+
+    ready = set(wait([slots[i].conn for i in running]))
+    return [i for i in running if slots[i].conn in ready]
+
+
+def run_episodes(specs: Sequence[EpisodeSpec], make_env: Callable[[Hashable], Any], infer: Callable[[dict], dict],
+                 num_envs: int, on_done: Callable[[EpisodeSpec, dict, list[np.ndarray]], None],
+                 **episode_kwargs) -> None:
+    """Runs the episodes, up to num_envs at once, with on_done(spec, record, frames) as each ends (not in
+    `specs` order when num_envs > 1).
+
+    num_envs 1: one at a time in this process. More: each env lives in a worker process of its own (spawned;
+    make_env must pickle) and the policy is asked in this process, one request at a time, whenever a
+    worker has one: the workers step, render and reset while the policy answers the others, never waiting
+    for each other, and every query is the very call one at a time makes (with noise_seeds, the same
+    records). An episode that ends hands its slot to the next of `specs`; a slot keeps its env while the
+    next episode has the same env_key. A record's wall_s is the episode's share of the run's time (the
+    time between events shared equally by the episodes running), so the records' add up to the run's.
+    """
     if num_envs < 1:
         raise ValueError(f"num_envs must be positive, got {num_envs}")
     todo = list(specs)[::-1]
-    slots: list[dict] = []  # per slot: env, env_key, spec, steps (the generator), request
+    slots: list = []
     try:
-        while todo or any(s["spec"] is not None for s in slots):
-            for slot in [s for s in slots if s["spec"] is None] + [None] * (num_envs - len(slots)):
-                if not todo:
-                    break
-                spec = todo.pop()
-                if slot is None:
-                    slot = {"env": None, "env_key": None}
-                    slots.append(slot)
-                if slot["env_key"] != spec.env_key:
-                    if slot["env"] is not None:
-                        slot["env"].close()
-                    slot["env"], slot["env_key"] = make_env(spec.env_key), spec.env_key
-                start = time.perf_counter()
-                slot["spec"] = spec
-                slot["steps"] = episode(slot["env"], spec.task, spec.mode, spec.seed, **episode_kwargs)
-                slot["request"] = next(slot["steps"])
-                slot["wall_s"] = time.perf_counter() - start
-            running = [s for s in slots if s["spec"] is not None]
-            start = time.perf_counter()
-            replies = infer_batch([s["request"] for s in running])
-            share = (time.perf_counter() - start) / len(running)  # the batched call's time, shared
-            for slot, reply in zip(running, replies, strict=True):
-                start = time.perf_counter()
-                try:
-                    slot["request"] = slot["steps"].send(reply)
-                    slot["wall_s"] += share + time.perf_counter() - start
-                except StopIteration as done:
-                    spec, slot["spec"] = slot["spec"], None
-                    record, frames = done.value
-                    # Its share of the run's time: the records' wall_s add up to the run's, N at once or not.
-                    record["wall_s"] = round(slot["wall_s"] + share + time.perf_counter() - start, 3)
-                    on_done(spec, record, frames)
+        if num_envs == 1:
+            slots.append(_Slot(make_env, episode_kwargs))
+        else:
+            import multiprocessing
+
+            context = multiprocessing.get_context("spawn")
+            slots += [_WorkerSlot(context, make_env, episode_kwargs) for _ in range(min(num_envs, len(todo)))]
+        running: dict[int, EpisodeSpec] = {}  # slot index -> its episode
+        wall: dict[int, float] = {}  # slot index -> its episode's share of the time so far
+        for i, slot in enumerate(slots):
+            if todo:
+                running[i], wall[i] = todo.pop(), 0.0
+                slot.start(running[i])
+        last = time.perf_counter()
+        while running:
+            for i in _ready(slots, running):
+                outcome = slots[i].result()
+                now = time.perf_counter()
+                for j in running:
+                    wall[j] += (now - last) / len(running)
+                last = now
+                if outcome[0] == "request":
+                    slots[i].send(_ask(infer, outcome[1]))
+                    continue
+                spec, (_, record, frames) = running.pop(i), outcome
+                record["wall_s"] = round(wall.pop(i), 3)
+                on_done(spec, record, frames)
+                if todo:  # the next episode starts (resets) while the others are answered
+                    running[i], wall[i] = todo.pop(), 0.0
+                    slots[i].start(running[i])
     finally:
         for slot in slots:
-            if slot["env"] is not None:
-                slot["env"].close()
-
-
-def sequential(infer: Callable[[dict], dict]) -> Callable[[list[dict]], list[dict | BaseException]]:
-    """An infer_batch of one-request queries, in order (a server connection, or a policy without batches)."""
-
-    def infer_batch(requests: list[dict]) -> list[dict | BaseException]:
-        out: list[dict | BaseException] = []
-        for request in requests:
-            try:
-                out.append(infer(request))
-            except Exception as err:  # noqa: BLE001  (the episode names it)
-                out.append(err)
-        return out
-
-    return infer_batch
+            slot.close()
 
 
 class EpisodeProgress:

@@ -237,14 +237,16 @@ class AlohaSimEnv:
 
     def _load(self, model: mujoco.MjModel) -> None:
         make_fast(model)
-        self.close()
         self.model, self.data = model, mujoco.MjData(model)
         self._n_substeps = int(round(CONTROL_DT / model.opt.timestep))
         self._contacts = _Contacts(model, self.config.task)
         bid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)  # noqa: E731
         self._finger_bodies = [(bid(f"vx300s_{arm}/left_finger_link"), bid(f"vx300s_{arm}/right_finger_link"))
                                for arm in ("left", "right")]
-        self._renderers = Renderers(model, self.config.height, self.config.width, enabled=bool(self.config.cameras))
+        if self._renderers is None:
+            self._renderers = Renderers(model, self.config.height, self.config.width, enabled=bool(self.config.cameras))
+        else:  # a recompiled (Hard) scene: the same GL context
+            self._renderers.bind(model)
 
 
 def place_objects(poses: np.ndarray, table_dz: float) -> np.ndarray:

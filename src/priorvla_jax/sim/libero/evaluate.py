@@ -200,7 +200,7 @@ def evaluate(config: LiberoEvalConfig, log: Callable[[str], None] = print, *,
                      for task, suite, trial in pending]
             sim_evaluate.run_logged(
                 specs, lambda task_id: env_lib.LiberoEnv(config.env_config(task_id)),
-                rollout.sequential(infer), out_dir, records, bench=BENCHMARK, num_envs=1,
+                infer, out_dir, records, bench=BENCHMARK, num_envs=1,
                 video_camera=BENCHMARK.video_camera if video else None, video_size=config.video_size,
                 video_name=lambda spec: f"task{spec.extra['task_id']:02d}_trial{spec.seed:02d}.mp4",
                 on_first=lambda: record_settings(out_dir, config.settings(), identity=identity),

@@ -202,6 +202,9 @@ class MetaWorldEnv:
             self._renderers = None
 
     def _new_renderers(self) -> None:
-        self._close_renderers()
         make_fast(self.model)
-        self._renderers = Renderers(self.model, self.config.height, self.config.width, enabled=bool(self.config.cameras))
+        if self._renderers is None:
+            self._renderers = Renderers(self.model, self.config.height, self.config.width,
+                                        enabled=bool(self.config.cameras))
+        else:  # a recompiled (Hard) scene: the same GL context
+            self._renderers.bind(self.model)
