@@ -29,7 +29,7 @@ STEPS = 600
 
 def bench_config(config_name: str, demos_per_task: int, steps: int, episodes: int, out_dir: str,
                  save_videos: bool = True, dataset_root: str | None = None, max_steps: int | None = None,
-                 num_envs: int = 2):
+                 num_envs: int = 1):
     from priorvla_jax.grid import GridConfig
     from priorvla_jax.training import config as config_lib
     from priorvla_jax.training.configs import metaworld as mw
@@ -52,7 +52,7 @@ def bench_config(config_name: str, demos_per_task: int, steps: int, episodes: in
 
 def main(config_name: str = CONFIG, demos_per_task: int = 5, steps: int = STEPS, episodes: int = 10,
          out_dir: str = OUT_DIR, save_videos: bool = True, dataset_root: str | None = None,
-         max_steps: int | None = None, num_envs: int = 2) -> dict:
+         max_steps: int | None = None, num_envs: int = 1) -> dict:
     """The README's main job: PriorVLA adapts the shipped Meta-World base to 5 held-out tasks, then evaluated.
 
     Args:
@@ -66,7 +66,7 @@ def main(config_name: str = CONFIG, demos_per_task: int = 5, steps: int = STEPS,
         dataset_root: where the demos go (default data/metaworld_heldout_easy).
         max_steps: episode cap (default: the base's made.json, 200).
         num_envs: evaluation episodes at once, each env in a worker process (the same records as one at a
-            time; 2 is the fastest on 2 cores).
+            time; on 2 cores one at a time is as fast).
     """
     from priorvla_jax import grid as bm
 

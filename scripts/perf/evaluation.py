@@ -3,6 +3,7 @@ one process, on the shipped Meta-World base evaluated in process.
 
     python scripts/perf/evaluation.py                          # 16 episodes per path, N = 2, 3
     python scripts/perf/evaluation.py --num-envs 2 --episodes 32 --repeats 3
+    python scripts/perf/evaluation.py --components             # one query's parts, a Hard reset's
 
 Paths, each on the same episodes (a base task x Easy / Hard x validation seeds, in evaluate.py's order, with
 the base's settings: k = 4, 112 px, cap 200):
@@ -24,6 +25,8 @@ import contextlib
 import functools
 import statistics
 import time
+
+import numpy as np
 
 from priorvla_jax.serving.policy import Policy
 from priorvla_jax.sim import benchmarks, rollout
@@ -77,11 +80,41 @@ def _specs(bench, episodes: int) -> list[rollout.EpisodeSpec]:
             for t in bench.base_tasks[:1] for m in ("easy", "hard") for s in range(5000, 5000 + per_mode)][:episodes]
 
 
+def _median_ms(fn, n: int) -> float:
+    times = []
+    for _ in range(n):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
+def components(policy, config: EvalConfig, task: str) -> None:
+    """Median times of a query's parts (the policy, one env step without a render, the request's render)
+    and of a Hard reset with the env's one GL context and with a fresh one per model (the code before)."""
+    env = config.env(task, "easy")
+    obs = env.reset(5000)
+    parts = {"policy (batch 1)": _median_ms(lambda: policy.infer({**obs, "noise_seed": 0}), 40),
+             "env step, nothing rendered": _median_ms(lambda: env.step(np.zeros(4), observe=False), 40),
+             "the request's render": _median_ms(env.observation, 40)}
+    env.close()
+    hard = config.env(task, "hard")
+    hard.reset(4999)  # the env's first reset builds Meta-World's task
+    seeds = iter(range(5000, 5100))
+    parts["Hard reset, one context"] = _median_ms(lambda: hard.reset(next(seeds)), 8)
+    with _fresh_contexts():
+        parts["Hard reset, a fresh context"] = _median_ms(lambda: hard.reset(next(seeds)), 8)
+    hard.close()
+    for name, ms in parts.items():
+        print(f"  {name:>28s}: {ms:6.1f} ms")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--episodes", type=int, default=16, help="episodes per path and repeat")
     parser.add_argument("--num-envs", type=int, nargs="+", default=[2, 3], help="worker counts N to time")
     parser.add_argument("--repeats", type=int, default=1, help="rounds of every path, timed in turn")
+    parser.add_argument("--components", action="store_true", help="time one query's parts instead")
     args = parser.parse_args()
 
     bench = benchmarks.get("metaworld")
@@ -91,6 +124,9 @@ def main() -> None:
                         width=d["width"], cameras=tuple(d["cameras"])).resolved()
     policy = Policy.from_checkpoint("pi05_mw_base", BASE, param_dtype="float32")
     policy.warmup()
+    if args.components:
+        components(policy, config, bench.base_tasks[0])
+        return
     specs = _specs(bench, args.episodes)
     paths = {"reference": (1, lambda key: _Rendering(config.env(*key))),
              "lazy": (1, functools.partial(env_for, config)),

@@ -182,7 +182,7 @@ class GridConfig:
             shipped folders is found from any directory (`base_path`), another one is relative to the cwd.
         only: run just these cells, "<method>/<regime>" (the base: "base/none"); () runs the grid.
         num_envs: evaluation episodes at once, each env in a worker process (EvalConfig.num_envs: the records
-            are the same as one at a time; 2 is the fastest on 2 cores, docs/metaworld.md).
+            are the same as one at a time; on 2 cores one at a time is as fast, docs/training.md).
     """
 
     benchmark: str = "metaworld"
@@ -212,7 +212,7 @@ class GridConfig:
     save_videos: bool = False
     base_dir: str | None = None
     only: tuple[str, ...] = ()
-    num_envs: int = 2
+    num_envs: int = 1
 
     def __post_init__(self):
         s = suite(self.benchmark)

@@ -102,7 +102,8 @@ class EvalConfig:
         num_denoise_steps: Euler steps of the flow-matching sampler (with `checkpoint`; the server's default).
         num_envs: episodes run at once, each env in a worker process of its own (1: one at a time in this
             process): the envs step and render while the policy answers the others' queries, one at a time,
-            so the records do not depend on it (with noise "episode"). On 2 cores: 3 (docs/metaworld.md).
+            so the records do not depend on it (with noise "episode"). On 2 cores one at a time is as fast
+            (docs/training.md, "Evaluation"); more pays where the cores outnumber what the policy uses.
         noise: "episode": every request carries a noise_seed derived from its episode and query index, so an
             episode's outcome is a function of the policy, the settings and (task, mode, seed) alone;
             "server": the policy draws the noise (openpi's servers ignore noise_seed; folders evaluated before

@@ -1,7 +1,7 @@
 """Offscreen MuJoCo rendering of one env: the policy's images and, at other sizes, the videos' frames, in one GL
 context kept for the env's life. A Hard scene recompiles the model every episode; `bind` uploads the new
-model's meshes and textures into the same context instead of making another (a fresh context costs
-~200 ms a model on Mesa's CPU rasteriser, a new MjrContext in a warm one ~70 ms). The pixels are those of
+model's meshes and textures into the same context instead of making another (half a Hard reset's time
+on Mesa's CPU rasteriser: `python scripts/perf/evaluation.py --components`). The pixels are those of
 `mujoco.Renderer` (the same calls: a fixed camera, the default MjvOption, every category, flipped rows)."""
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ EVAL_SEEDS_FROM = 10_000  # scripts/evaluate.py's default seeds start here
 
 
 def test_base_is_in_the_repository_and_small():
-    assert (BASE / "params").is_dir(), f"the sim base must ship at {BASE}"
+    assert (BASE / "params").is_dir(), f"the ALOHA base must ship at {BASE}"
     size = sum(p.stat().st_size for p in BASE.rglob("*") if p.is_file())
     assert size <= 25 * 2**20, f"{BASE} is {size / 2**20:.1f} MB"
 
@@ -31,7 +31,7 @@ def test_made_json_describes_hard_train_pool_pretraining_disjoint_from_evaluatio
 
 def test_made_json_is_the_recipe_of_the_registered_config():
     """The shipped base's model is exactly the `pi05_sim_base` config's, with its prompt format and the
-    demos' episode length and resolution the sim configs assume."""
+    demos' episode length and resolution the ALOHA configs assume."""
     import dataclasses
 
     from priorvla_jax.sim.aloha import scenes

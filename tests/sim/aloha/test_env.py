@@ -120,7 +120,7 @@ def test_hard_table_top_is_the_easy_table_top_moved_by_dz(make_env):
 
 
 def test_the_sim_prompt_with_state_fits_max_token_len_for_every_bin():
-    """pi0.5's "Task: ..., State: <14 bins>;\\nAction: " prompt of either task fits the sim configs'
+    """pi0.5's "Task: ..., State: <14 bins>;\\nAction: " prompt of either task fits the ALOHA configs'
     max_token_len for every bin value (-1..255, the range discretize_state gives any real state) and for
     random mixtures of them, so serving never meets a state whose prompt is too long."""
     from priorvla_jax.training import config as config_lib

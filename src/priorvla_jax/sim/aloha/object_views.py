@@ -1,4 +1,4 @@
-"""Labelled renders for the sim base's vision stage: camera images of a task's scene with the task objects at
+"""Labelled renders for the ALOHA base's vision stage: camera images of a task's scene with the task objects at
 known table positions (no expert, no episode).
 
 Per scene seed, `views_per_scene` renders: the first with the seed's own object poses, the others with the
