@@ -70,8 +70,8 @@ def test_the_core_imports_no_benchmark_but_through_the_registry():
     bad = [(a, b) for a, b, _ in edges() if package_of(a) == "core" and package_of(b) in BENCHMARKS
            and a != REGISTRY]
     assert not bad, f"core modules importing a benchmark package: {bad}"
-    reached = {package_of(b) for a, b, _ in edges() if a == REGISTRY}
-    assert set(BENCHMARKS[:2]) <= reached  # the registry is the way in (ALOHA and Meta-World are registered)
+    reached = {package_of(b) for a, b, _ in edges() if a == REGISTRY} & set(BENCHMARKS)
+    assert reached == set(BENCHMARKS)  # the registry is the way in, to every benchmark
 
 
 def test_no_benchmark_imports_another():
