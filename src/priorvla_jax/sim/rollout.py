@@ -275,12 +275,12 @@ def run_episodes(specs: Sequence[EpisodeSpec], make_env: Callable[[Hashable], An
             context = multiprocessing.get_context("spawn")
             slots += [_WorkerSlot(context, make_env, episode_kwargs) for _ in range(min(num_envs, len(todo)))]
         running: dict[int, EpisodeSpec] = {}  # slot index -> its episode
-        wall: dict[int, float] = {}  # slot index -> its episode's share of the time so far
+        wall: dict[int, float] = {}  # slot index -> its episode's share of the time so far (its reset included)
+        last = time.perf_counter()
         for i, slot in enumerate(slots):
             if todo:
                 running[i], wall[i] = todo.pop(), 0.0
                 slot.start(running[i])
-        last = time.perf_counter()
         while running:
             for i in _ready(slots, running):
                 outcome = slots[i].result()
