@@ -22,6 +22,7 @@ import shutil
 
 import numpy as np
 
+from priorvla_jax.data import demo_meta
 from priorvla_jax.errors import SettingError, UserError
 
 IMAGE_WRITER_THREADS = 2
@@ -237,6 +238,8 @@ def write_dataset(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple
         raise SettingError(f"no staged episodes to write to {root}")
     with publishing(root) as partial:
         _write_lerobot(partial, staged, tuple(cameras), repo_id, fps, layout)
+        if (settings := staging_dir(root) / SETTINGS).is_file():  # the dataset names its own tasks
+            shutil.copyfile(settings, partial / demo_meta.PATH)
 
 
 def _write_lerobot(root: pathlib.Path, staged: list[pathlib.Path], cameras: tuple[str, ...], repo_id: str,

@@ -20,11 +20,10 @@ import json
 import pathlib
 from typing import Any
 
+from priorvla_jax.data import demo_meta
 from priorvla_jax.errors import UserError
 
 MADE_FILE = "made.json"
-# The demo writers' record of what a dataset holds: `<root>.staging/settings.json` (sim/demo_writer.py).
-WRITER_SETTINGS = "settings.json"
 
 
 class MadeFileError(UserError, ValueError):
@@ -56,19 +55,6 @@ def evaluation_settings(checkpoint_dir: str | pathlib.Path, base_dir: str | path
     return {}
 
 
-def dataset_tasks(root: str | pathlib.Path | None) -> list[str] | None:
-    """The task names a simulated demo dataset holds, as its writer recorded them (None: not recorded, e.g.
-    a LeRobot dataset made elsewhere)."""
-    if not root:
-        return None
-    root = pathlib.Path(root)
-    path = root.parent / f"{root.name}.staging" / WRITER_SETTINGS
-    if not path.is_file():
-        return None
-    tasks = json.loads(path.read_text()).get("tasks")
-    return [str(t) for t in tasks] if isinstance(tasks, list) and all(isinstance(t, str) for t in tasks) else None
-
-
 def for_run(config) -> dict[str, Any]:
     """The made.json a training run of `config` (a TrainConfig) writes into each step folder it saves."""
     made: dict[str, Any] = {"config": config.name, "model": {"dtype": config.base.dtype}}
@@ -78,7 +64,7 @@ def for_run(config) -> dict[str, Any]:
         made["base"] = str(base)
     dataset = config.data.dataset
     # A spec that keeps only some of the dataset's prompts trains on a subset the writer's list does not say.
-    tasks = None if dataset.tasks else dataset_tasks(dataset.root)
+    tasks = None if dataset.tasks else demo_meta.tasks(dataset.root)
     if evaluation or tasks:
         made["evaluation"] = {**evaluation, **({"tasks": tasks} if tasks else {}), "policy_config": config.name}
     return made

@@ -4,10 +4,12 @@ holds the staged frames, and resumed without simulating again."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
 
+from priorvla_jax.data import demo_meta
 from priorvla_jax.sim import demo_writer
 from priorvla_jax.sim.metaworld import demos
 from priorvla_jax.sim.metaworld import env as env_lib
@@ -37,3 +39,9 @@ def test_demos_are_written_read_back_and_resume(tmp_path, assert_dataset_holds):
     assert {p: p.stat().st_mtime for p in staging.iterdir()} == mtimes and demo_writer.demo_seconds(root) == spent
     with pytest.raises(ValueError, match="other settings"):
         demos.generate(root, **{**kw, "noise": 0.2})
+    # The dataset holds its writer's settings: copied elsewhere without the staging folder, it still names
+    # its tasks (what an adapted checkpoint's made.json tells its evaluations).
+    assert demo_meta.read(root) == json.loads((staging / demo_writer.SETTINGS).read_text())
+    moved = tmp_path / "moved" / "mw"
+    shutil.copytree(root, moved)
+    assert not demo_writer.staging_dir(moved).exists() and demo_meta.tasks(moved) == ["handle-press"]
