@@ -59,19 +59,6 @@ def _fresh_contexts():
         Renderers.bind = bind
 
 
-class _Rendering:
-    """The env as the loop before used it: every step renders its request."""
-
-    def __init__(self, env):
-        self.env = env
-
-    def __getattr__(self, name):
-        return getattr(self.env, name)
-
-    def step(self, action, observe=True):
-        return self.env.step(action, observe=True)
-
-
 def _specs(bench, episodes: int) -> list[rollout.EpisodeSpec]:
     """A base task's Easy and Hard episodes on validation seeds, in evaluate.py's order (task, mode, seed): one
     cell of an evaluation, whose 10-50 seeds share an env."""
@@ -128,19 +115,19 @@ def main() -> None:
         components(policy, config, bench.base_tasks[0])
         return
     specs = _specs(bench, args.episodes)
-    paths = {"reference": (1, lambda key: _Rendering(config.env(*key))),
-             "lazy": (1, functools.partial(env_for, config)),
-             **{f"workers {n}": (n, functools.partial(env_for, config)) for n in args.num_envs}}
+    paths = {"reference": 1, "lazy": 1, **{f"workers {n}": n for n in args.num_envs}}  # -> num_envs
     seconds: dict[str, list[float]] = {p: [] for p in paths}
     records: dict[str, dict] = {}
     for _ in range(args.repeats):
-        for name, (n, make_env) in paths.items():
+        for name, n in paths.items():
             done: dict = {}
             start = time.perf_counter()
-            with _fresh_contexts() if name == "reference" else contextlib.nullcontext():
-                rollout.run_episodes(specs, make_env, policy.infer, n,
+            reference = name == "reference"
+            with _fresh_contexts() if reference else contextlib.nullcontext():
+                rollout.run_episodes(specs, functools.partial(env_for, config), policy.infer, n,
                                      lambda spec, record, frames, out=done: out.__setitem__(spec.key, record),
-                                     k=config.execute_steps, action_dim=bench.action_dim, noise_seeds=True)
+                                     k=config.execute_steps, action_dim=bench.action_dim, noise_seeds=True,
+                                     observe_every_step=reference)
             seconds[name].append(time.perf_counter() - start)
             records[name] = {key: (r["success"], r["steps"], r["queries"]) for key, r in done.items()}
             print(f"{name}: {len(specs)} episodes in {seconds[name][-1]:.1f} s", flush=True)

@@ -299,19 +299,6 @@ def test_checkpoint_is_evaluated_in_process_and_pinned(tmp_path):
 
 
 # --- several episodes at once ---
-class _AlwaysObserving:
-    """An env whose every step renders its request (the loop before it rendered only what the policy sees)."""
-
-    def __init__(self, env):
-        self.env = env
-
-    def __getattr__(self, name):
-        return getattr(self.env, name)
-
-    def step(self, action, observe=True):
-        return self.env.step(action, observe=True)
-
-
 def test_episodes_at_once_are_the_episodes_one_at_a_time():
     """Five Meta-World episodes (two tasks, Easy and Hard) against a policy whose chunk depends on the request's
     state, image pixels and noise_seed: three at once (each env in a worker process, slots handed on, an env
@@ -334,13 +321,12 @@ def test_episodes_at_once_are_the_episodes_one_at_a_time():
     specs = [rollout.EpisodeSpec(key=(t, m, s), env_key=(t, m), task=t, mode=m, seed=s)
              for t, m, s in [("reach", "easy", 3), ("reach", "easy", 4), ("reach", "hard", 3),
                              ("drawer-open", "easy", 3), ("drawer-open", "hard", 5)]]
-    makers = {1: lambda key: _AlwaysObserving(config.env(*key)), 3: functools.partial(ev.env_for, config)}
     runs = {}
-    for n, make in makers.items():
+    for n in (1, 3):  # one at a time rendering every step's request; three at once rendering what is sent
         seen, records = {}, {}
-        rollout.run_episodes(specs, make, policy(seen), n,
+        rollout.run_episodes(specs, functools.partial(ev.env_for, config), policy(seen), n,
                              lambda spec, record, frames, out=records: out.__setitem__(spec.key, record),
-                             k=4, action_dim=4, noise_seeds=True)
+                             k=4, action_dim=4, noise_seeds=True, observe_every_step=n == 1)
         runs[n] = (seen, {key: {f: v for f, v in r.items() if f != "wall_s"} for key, r in records.items()})
     (seen1, records1), (seen3, records3) = runs[1], runs[3]
     assert records3 == records1 and len(records1) == len(specs)

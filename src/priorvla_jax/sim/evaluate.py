@@ -376,8 +376,7 @@ def evaluate(
 
 
 def run_logged(specs: list[EpisodeSpec], make_env: Callable[[Any], Any], infer: Callable[[dict], dict],
-               out_dir: pathlib.Path,
-               records: dict, *, bench: benchmarks.Benchmark, num_envs: int, video_camera: str | None,
+               out_dir: pathlib.Path, records: dict, *, bench: benchmarks.Benchmark, num_envs: int, video_camera: str | None,
                video_size: tuple[int, int] | None, video_name: Callable[[EpisodeSpec], str],
                on_first: Callable[[], None], describe: Callable[[EpisodeSpec, dict], str],
                log: Callable[[str], None], progress: bool, **episode_kwargs) -> None:

@@ -79,16 +79,18 @@ def noise_seed(name: str, query: int) -> int:
 
 def episode(env, task: str, mode: str, seed: int, k: int, video_camera: str | None = None,
             video_size: tuple[int, int] | None = None, temporal_ensemble: float | None = None, action_dim: int = 14,
-            noise_seeds: bool = False) -> Generator[dict, Any, tuple[dict, list[np.ndarray]]]:
+            noise_seeds: bool = False, observe_every_step: bool = False,
+            ) -> Generator[dict, Any, tuple[dict, list[np.ndarray]]]:
     """One closed-loop episode as a generator: yields each request, is sent the policy's reply to it (or the
     exception its query raised), and returns (record, frames) when the episode ends. run_episode drives one;
-    run_episodes drives several in lockstep, one batched policy call per round.
+    run_episodes drives several, each in its own slot.
 
     Between queries the env renders nothing (the request after the chunk's last action is the only one the
-    policy sees; rendering is most of a step's cost), unless the video records the policy's images."""
+    policy sees; rendering is most of a step's cost), unless the video records the policy's images or
+    observe_every_step asks for every step's request (the loop before: a reference to compare with)."""
     name = episode_name(task, mode, seed)
     obs = env.reset(seed)
-    every_step = video_camera is not None and video_size is None
+    every_step = observe_every_step or (video_camera is not None and video_size is None)
     frames = [] if video_camera is None else [_frame(env, obs, video_camera, video_size)]
     queries, t0 = 0, time.perf_counter()
     chunks: list[tuple[int, np.ndarray]] = []  # (query step, actions), the ones still covering a step to come
